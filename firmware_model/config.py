@@ -1,0 +1,120 @@
+"""Firmware configuration: frozen dataclasses whose fields carry their units, validated on
+construction.  A bad value raises ConfigError with one sentence naming the field."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+# The measurement kinds of Lemma 1.  f must vanish when the arm is static and undeformed.
+CHANNEL_KINDS = ("strain", "acceleration", "deflection", "rotation", "shear")
+ACCUMULATIONS = ("increment", "rectangular")
+
+
+class ConfigError(ValueError):
+    """A configuration value is invalid; the message names it."""
+
+
+def _finite(name: str, value, unit: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{name} must be a finite number in {unit}, got {value!r}")
+    return float(value)
+
+
+def _positive(name: str, value, unit: str) -> None:
+    if _finite(name, value, unit) <= 0:
+        raise ConfigError(f"{name} must be > 0 {unit}, got {value!r}")
+
+
+def reject_unknown(cls, data: dict, what: str) -> None:
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ConfigError(f"unknown {what} key(s): {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One feedback channel of Lemma 1: tau gets -kf * f * integral(thetadot f dt).
+
+    kf is in N m / (rad * unit(f)^2): for strain (f = y'' in 1/m) that is N m^3 / rad."""
+
+    kind: str = "strain"
+    location_m: float = 0.0
+    kf: float = 500.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in CHANNEL_KINDS:
+            raise ConfigError(f"channel kind must be one of {', '.join(CHANNEL_KINDS)}, got {self.kind!r}")
+        _finite("channel location_m", self.location_m, "m")
+        if self.location_m < 0:
+            raise ConfigError(f"channel location_m must be >= 0 m, got {self.location_m!r}")
+        if _finite("kf", self.kf, "N m/(rad f^2)") < 0:
+            raise ConfigError(f"kf must be >= 0, got {self.kf!r}")
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Joint PD gains and the strain-feedback channels (equation (10))."""
+
+    kp_nm_per_rad: float = 14.58
+    kv_nms_per_rad: float = 5.83
+    channels: tuple[Channel, ...] = (Channel(),)
+
+    def __post_init__(self) -> None:
+        _positive("kp", self.kp_nm_per_rad, "N m/rad")
+        _positive("kv", self.kv_nms_per_rad, "N m s/rad")
+        if not isinstance(self.channels, tuple) or not all(isinstance(c, Channel) for c in self.channels):
+            raise ConfigError("channels must be a tuple of Channel")
+
+    @property
+    def kf(self) -> tuple[float, ...]:
+        return tuple(c.kf for c in self.channels)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Actuator and joint limits enforced by the firmware."""
+
+    torque_limit_nm: float = 10.0
+    theta_min_rad: float = -3.2
+    theta_max_rad: float = 3.2
+
+    def __post_init__(self) -> None:
+        _positive("torque_limit_nm", self.torque_limit_nm, "N m")
+        _finite("theta_min_rad", self.theta_min_rad, "rad")
+        _finite("theta_max_rad", self.theta_max_rad, "rad")
+        if not self.theta_min_rad < self.theta_max_rad:
+            raise ConfigError(f"theta_min_rad ({self.theta_min_rad}) must be < theta_max_rad ({self.theta_max_rad})")
+
+    def check_setpoint(self, theta_f: float) -> None:
+        _finite("setpoint theta_f", theta_f, "rad")
+        if not self.theta_min_rad <= theta_f <= self.theta_max_rad:
+            raise ConfigError(
+                f"setpoint theta_f {theta_f!r} rad is outside the joint limits [{self.theta_min_rad}, {self.theta_max_rad}] rad"
+            )
+
+
+@dataclass(frozen=True)
+class FirmwareConfig:
+    """Everything the firmware needs; defaults are the paper's kf = 500 case at 1 kHz."""
+
+    rate_hz: float = 1000.0
+    gains: Gains = Gains()
+    limits: Limits = Limits()
+    theta_f_rad: float = 0.5
+    accumulation: str = "increment"  # see law.py: increment (exact identity) or rectangular
+    max_input_age_s: float = 0.01  # an input older than this is stale
+    overrun_fault_count: int = 10  # this many consecutive overruns latch OVERRUN
+
+    def __post_init__(self) -> None:
+        _positive("rate_hz", self.rate_hz, "Hz")
+        _positive("max_input_age_s", self.max_input_age_s, "s")
+        if self.accumulation not in ACCUMULATIONS:
+            raise ConfigError(f"accumulation must be one of {', '.join(ACCUMULATIONS)}, got {self.accumulation!r}")
+        if isinstance(self.overrun_fault_count, bool) or not isinstance(self.overrun_fault_count, int) or self.overrun_fault_count < 1:
+            raise ConfigError(f"overrun_fault_count must be an integer >= 1, got {self.overrun_fault_count!r}")
+        self.limits.check_setpoint(self.theta_f_rad)
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz

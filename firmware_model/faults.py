@@ -1,0 +1,38 @@
+"""Fault flags, declared once.  Each has a one-line description; the DBC's value tables use the
+same names.  LATCHING faults stop torque (FAULT state) until an explicit reset."""
+from __future__ import annotations
+
+from enum import IntFlag
+
+
+class Fault(IntFlag):
+    NONE = 0
+    ENCODER_STALE = 1 << 0
+    ENCODER_INVALID = 1 << 1
+    CHANNEL_STALE = 1 << 2
+    CHANNEL_INVALID = 1 << 3
+    TORQUE_INVALID = 1 << 4
+    OVERRUN = 1 << 5
+    ESTOP = 1 << 6
+    DRIVER_FAULT = 1 << 7
+    BUS_ERROR = 1 << 8
+
+
+DESCRIPTIONS: dict[Fault, str] = {
+    Fault.ENCODER_STALE: "hub angle/velocity older than max_input_age_s",
+    Fault.ENCODER_INVALID: "hub angle or velocity is not a finite number",
+    Fault.CHANNEL_STALE: "a feedback channel's sample is older than max_input_age_s",
+    Fault.CHANNEL_INVALID: "a feedback channel's sample is not a finite number",
+    Fault.TORQUE_INVALID: "the control law produced a non-finite torque (refused, zero torque sent)",
+    Fault.OVERRUN: "overrun_fault_count consecutive ticks missed their deadline",
+    Fault.ESTOP: "emergency stop requested by the operator",
+    Fault.DRIVER_FAULT: "the motor driver reports a fault",
+    Fault.BUS_ERROR: "the bus could not carry the command",
+}
+
+LATCHING = Fault.ENCODER_STALE | Fault.ENCODER_INVALID | Fault.CHANNEL_STALE | Fault.CHANNEL_INVALID | Fault.TORQUE_INVALID | Fault.OVERRUN | Fault.DRIVER_FAULT | Fault.BUS_ERROR
+
+
+def describe(flags: Fault) -> list[str]:
+    """'NAME: description' for every flag set."""
+    return [f"{f.name}: {DESCRIPTIONS[f]}" for f in Fault if f and f in flags]

@@ -1,0 +1,191 @@
+"""The firmware's controller role: checks -> state -> control law -> output, once per tick.
+
+It takes plain values (Inputs) and returns a plain Command; the loop owner (loop.py) owns time
+and the hardware (hal/ or the direct rig) owns I/O.  Faults inside the tick are flags, never
+exceptions; operator requests return a CommandResult."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from enum import IntEnum
+
+from .config import ConfigError, FirmwareConfig, Gains
+from .faults import LATCHING, Fault
+from .law import LawOutput, LawState, Measurement, control_step
+from .states import Event, State, next_state
+from .telemetry import TickRecord
+
+
+@dataclass(frozen=True, slots=True)
+class Inputs:
+    """The latest samples and their ages (s) at the tick's start."""
+
+    theta_rad: float
+    thetadot_rad_s: float
+    joint_age_s: float
+    f: tuple[float, ...] = ()
+    f_age_s: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    torque_nm: float
+    state: State
+    faults: Fault
+
+
+class CommandResult(IntEnum):
+    """Answer to an operator request (mirrored in the DBC's status message)."""
+
+    ACCEPTED = 0
+    REJECTED_STATE = 1  # not allowed in the current state
+    REJECTED_VALUE = 2  # value invalid (out of limits, non-finite, ...)
+    REJECTED_CAUSE_PRESENT = 3  # reset refused: the fault's cause is still there
+
+
+class Firmware:
+    def __init__(self, config: FirmwareConfig):
+        self.config = config
+        self.gains: Gains = config.gains
+        self.theta_f = config.theta_f_rad
+        self.state = State.BOOT
+        self.faults = Fault.NONE
+        self.active_causes = Fault.NONE  # conditions seen on the last tick
+        self.law_state = LawState.zero(len(self.gains.channels))
+        self.last_result = CommandResult.ACCEPTED
+        self.last_output: LawOutput | None = None
+        self.records: list[TickRecord] = []
+        self.record = True
+
+    # ---- operator requests (between ticks) ------------------------------------------------
+    def boot(self) -> None:
+        """BOOT -> IDLE: the configuration was validated when it was constructed."""
+        if self.state is State.BOOT:
+            self.state = next_state(State.BOOT, Event.BOOTED)
+
+    def _event(self, event: Event) -> CommandResult:
+        nxt = next_state(self.state, event)
+        if nxt is None:
+            return self._answer(CommandResult.REJECTED_STATE)
+        if event is Event.ARM:
+            self.law_state = LawState.zero(len(self.gains.channels))  # accumulators reset on arming
+        self.state = nxt
+        return self._answer(CommandResult.ACCEPTED)
+
+    def _answer(self, result: CommandResult) -> CommandResult:
+        self.last_result = result
+        return result
+
+    def arm(self) -> CommandResult:
+        return self._event(Event.ARM)
+
+    def disarm(self) -> CommandResult:
+        return self._event(Event.DISARM)
+
+    def estop(self) -> CommandResult:
+        self.faults |= Fault.ESTOP
+        return self._event(Event.ESTOP)
+
+    def reset(self) -> CommandResult:
+        if self.state not in (State.FAULT, State.ESTOP):
+            return self._answer(CommandResult.REJECTED_STATE)
+        if self.active_causes & LATCHING:
+            return self._answer(CommandResult.REJECTED_CAUSE_PRESENT)
+        self.faults = Fault.NONE
+        return self._event(Event.RESET)
+
+    def set_setpoint(self, theta_f: float) -> CommandResult:
+        if self.state not in (State.IDLE, State.ARMED, State.RUNNING):
+            return self._answer(CommandResult.REJECTED_STATE)
+        try:
+            self.config.limits.check_setpoint(theta_f)
+        except ConfigError:
+            return self._answer(CommandResult.REJECTED_VALUE)
+        self.theta_f = float(theta_f)
+        return self._answer(CommandResult.ACCEPTED)
+
+    def set_gains(self, gains: Gains) -> CommandResult:
+        """Accepted whole in IDLE only; the gains object is already validated by construction."""
+        if self.state is not State.IDLE:
+            return self._answer(CommandResult.REJECTED_STATE)
+        if len(gains.channels) != len(self.gains.channels):
+            return self._answer(CommandResult.REJECTED_VALUE)  # the channel wiring is fixed by the rig
+        self.gains = gains
+        return self._answer(CommandResult.ACCEPTED)
+
+    def note_overruns(self, consecutive: int) -> None:
+        """Called by the loop owner; K consecutive overruns latch OVERRUN."""
+        if consecutive >= self.config.overrun_fault_count:
+            self._fault(Fault.OVERRUN)
+
+    # ---- the tick --------------------------------------------------------------------------
+    def _check(self, inp: Inputs | None) -> Fault:
+        cfg = self.config
+        if inp is None:
+            return Fault.ENCODER_STALE | (Fault.CHANNEL_STALE if self.gains.channels else Fault.NONE)
+        causes = Fault.NONE
+        if not (math.isfinite(inp.theta_rad) and math.isfinite(inp.thetadot_rad_s)):
+            causes |= Fault.ENCODER_INVALID
+        if not inp.joint_age_s <= cfg.max_input_age_s:  # NaN age counts as stale
+            causes |= Fault.ENCODER_STALE
+        if len(inp.f) != len(self.gains.channels) or len(inp.f_age_s) != len(inp.f):
+            causes |= Fault.CHANNEL_INVALID
+        else:
+            if not all(math.isfinite(v) for v in inp.f):
+                causes |= Fault.CHANNEL_INVALID
+            if not all(a <= cfg.max_input_age_s for a in inp.f_age_s):
+                causes |= Fault.CHANNEL_STALE
+        return causes
+
+    def _fault(self, flags: Fault) -> None:
+        self.faults |= flags
+        if self.state is not State.ESTOP:
+            nxt = next_state(self.state, Event.FAULT)
+            if nxt is not None:
+                self.state = nxt
+
+    def update(self, t: float, period: float, inp: Inputs | None) -> Command:
+        """checks -> estimates/state -> control -> output.  Never raises on bad input."""
+        causes = self._check(inp)
+        self.active_causes = causes
+        self.boot()
+        live = self.state in (State.ARMED, State.RUNNING)
+        if causes & LATCHING and live:
+            self._fault(causes & LATCHING)
+        if self.state is State.ARMED:
+            self.state = State.RUNNING  # inputs fresh and valid: this tick is the first sample
+        out = None
+        tau = 0.0
+        if self.state is State.RUNNING:
+            meas = Measurement(inp.theta_rad, inp.thetadot_rad_s, inp.f)
+            self.law_state, out = control_step(
+                self.law_state, meas, self.theta_f, self.gains, self.config.limits.torque_limit_nm, period, self.config.accumulation
+            )
+            if out.valid:
+                tau = out.tau_nm
+            else:
+                self._fault(Fault.TORQUE_INVALID)
+        self.last_output = out
+        if self.record:
+            self._record(t, inp, out, tau)
+        return Command(tau, self.state, self.faults)
+
+    def _record(self, t: float, inp: Inputs | None, out: LawOutput | None, tau: float) -> None:
+        nan = math.nan
+        n = len(self.gains.channels)
+        self.records.append(
+            TickRecord(
+                t_s=t,
+                state=int(self.state),
+                faults=int(self.faults),
+                theta_rad=inp.theta_rad if inp else nan,
+                thetadot_rad_s=inp.thetadot_rad_s if inp else nan,
+                f=inp.f if inp and len(inp.f) == n else (nan,) * n,
+                integrals=self.law_state.integrals,
+                tau_raw_nm=out.tau_raw_nm if out else 0.0,
+                tau_nm=tau,
+                v_ctrl=out.v_ctrl if out else nan,
+                dt_margin=out.dt_margin if out else nan,
+                setpoint_rad=self.theta_f,
+            )
+        )

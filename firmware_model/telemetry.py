@@ -1,0 +1,44 @@
+"""Per-tick telemetry: one record per tick, written as CSV with a header that names units."""
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from typing import IO, Iterable
+
+
+@dataclass(frozen=True, slots=True)
+class TickRecord:
+    t_s: float
+    state: int
+    faults: int
+    theta_rad: float
+    thetadot_rad_s: float
+    f: tuple[float, ...]
+    integrals: tuple[float, ...]
+    tau_raw_nm: float
+    tau_nm: float
+    v_ctrl: float
+    dt_margin: float
+    setpoint_rad: float
+
+
+def header(n_channels: int) -> list[str]:
+    cols = ["t_s", "state", "faults", "theta_rad", "thetadot_rad_s"]
+    cols += [f"f{i}" for i in range(n_channels)] + [f"I{i}" for i in range(n_channels)]
+    cols += ["tau_raw_nm", "tau_nm", "v_ctrl_J", "dt_margin", "setpoint_rad", "compute_us", "period_err_us", "overruns"]
+    return cols
+
+
+def write_csv(stream: IO[str], records: Iterable[TickRecord], timing: Iterable[tuple[float, float, int]], n_channels: int) -> int:
+    """Write records joined with the loop's (compute_s, period_err_s, overruns) per tick."""
+    w = csv.writer(stream)
+    w.writerow(header(n_channels))
+    n = 0
+    for r, (compute, err, over) in zip(records, timing):
+        w.writerow(
+            [f"{r.t_s:.6f}", r.state, r.faults, repr(r.theta_rad), repr(r.thetadot_rad_s), *map(repr, r.f), *map(repr, r.integrals),
+             repr(r.tau_raw_nm), repr(r.tau_nm), repr(r.v_ctrl), repr(r.dt_margin), repr(r.setpoint_rad),
+             f"{compute * 1e6:.2f}", f"{err * 1e6:.2f}", over]
+        )
+        n += 1
+    return n

@@ -1,0 +1,107 @@
+"""The direct rig: the plant as the firmware loop's hardware, in-process, with no bus.
+
+read() samples the plant's true state at the tick (the acceleration channel sees the torque held
+over the previous period), optionally through a sensor model; write() applies the torque and
+advances the plant one exact ZOH step.  This is the fast path for studies; the CAN rig
+(sim_plant.rig) wraps the same stepping."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from firmware_model import Command, Firmware, FirmwareConfig, Inputs, Loop, SimulatedClock
+
+from .model import OutputMap, PlantModel
+from .trajectory import Trajectory
+
+SensorModel = Callable[[float, float, tuple[float, ...]], tuple[float, float, tuple[float, ...]]]
+
+
+class ZohPlant:
+    """The plant state and its exact ZOH step; the discretisation is cached per period."""
+
+    def __init__(self, model: PlantModel, x0: np.ndarray | None = None):
+        self.model = model
+        self.x = np.zeros(2 * model.n_dof) if x0 is None else np.array(x0, dtype=float)
+        self.tau = 0.0
+        self._zoh: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+    def step(self, tau: float, dt: float) -> None:
+        key = round(dt, 12)
+        if key not in self._zoh:
+            self._zoh[key] = self.model.zoh(dt)
+        Ad, Bd = self._zoh[key]
+        self.tau = tau
+        self.x = Ad @ self.x + Bd * tau
+
+    @property
+    def theta(self) -> float:
+        return float(self.x[0])
+
+    @property
+    def thetadot(self) -> float:
+        return float(self.x[self.model.n_dof])
+
+
+class DirectRig:
+    """Hardware role for Loop: ideal (or modelled) sensors on a ZohPlant; records the true state."""
+
+    def __init__(self, plant: ZohPlant, outputs: Sequence[OutputMap], sensor: SensorModel | None = None):
+        self.plant = plant
+        self.outputs = list(outputs)
+        self.sensor = sensor
+        self.t: list[float] = []
+        self.X: list[np.ndarray] = []
+        self.tau: list[float] = []
+
+    def read(self, t: float, period: float) -> Inputs:
+        p = self.plant
+        f = tuple(m(p.x, p.tau) for m in self.outputs)
+        theta, thetadot = p.theta, p.thetadot
+        if self.sensor is not None:
+            theta, thetadot, f = self.sensor(theta, thetadot, f)
+        return Inputs(theta, thetadot, 0.0, f, (0.0,) * len(f))
+
+    def write(self, t: float, period: float, command: Command) -> None:
+        self.t.append(t)
+        self.X.append(self.plant.x.copy())
+        self.tau.append(command.torque_nm)
+        self.plant.step(command.torque_nm, period)
+
+
+@dataclass
+class DirectRun:
+    trajectory: Trajectory
+    firmware: Firmware
+    loop: Loop
+    rig: DirectRig
+
+
+def channel_outputs(model: PlantModel, config: FirmwareConfig) -> list[OutputMap]:
+    return [model.output(c.kind, c.location_m) for c in config.gains.channels]
+
+
+def run_direct(model: PlantModel, config: FirmwareConfig, duration_s: float, sensor: SensorModel | None = None,
+               x0: np.ndarray | None = None, progress: Callable[[int], None] | None = None) -> DirectRun:
+    """Boot, arm and run the firmware against the ZOH plant for duration_s of simulated time."""
+    fw = Firmware(config)
+    fw.boot()
+    fw.arm()
+    rig = DirectRig(ZohPlant(model, x0), channel_outputs(model, config), sensor)
+    loop = Loop(fw, rig, SimulatedClock(), config.rate_hz)
+    ticks = int(round(duration_s * config.rate_hz))
+    loop.run(ticks=ticks, progress=progress)
+    return DirectRun(direct_trajectory(rig, fw, loop.period), fw, loop, rig)
+
+
+def direct_trajectory(rig: DirectRig, fw: Firmware, period: float) -> Trajectory:
+    """The true-state trajectory at the tick instants, plus the final state one period later."""
+    t = np.array(rig.t + [rig.t[-1] + period])
+    X = np.array(rig.X + [rig.plant.x.copy()])
+    tau = np.array(rig.tau + [rig.tau[-1]])
+    I = np.array([r.integrals for r in fw.records])
+    I = np.vstack([I, I[-1:]]) if I.size else np.zeros((len(t), 0))
+    g = fw.gains
+    return Trajectory(rig.plant.model, t, X, tau, I, g.kp_nm_per_rad, g.kf, fw.theta_f)
