@@ -1,0 +1,52 @@
+"""The `flexrig` command line: modes, sim --direct, and one-line errors with exit code 2."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from flexrig.cli import main
+from sim_plant.trajectory import METRIC_KEYS
+
+
+def test_modes_json(capsys):
+    assert main(["modes", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["model"] == "amm" and out["modes"] == 4 and len(out["omega_rad_s"]) == 4
+    assert 9.0 < out["omega_rad_s"][0] < 10.5 and np.all(np.diff(out["omega_rad_s"]) > 0)
+
+
+def test_modes_fem_agrees_with_amm(capsys):
+    main(["modes", "--json", "--modes", "3"])
+    amm = json.loads(capsys.readouterr().out)["omega_rad_s"]
+    main(["modes", "--json", "--modes", "3", "--model", "fem", "--elements", "40"])
+    fem = json.loads(capsys.readouterr().out)["omega_rad_s"]
+    np.testing.assert_allclose(amm, fem, rtol=1e-5)
+
+
+def test_sim_direct_json_has_the_paper_metrics_and_run_facts():
+    # Through the installed console script, as a user runs it.
+    r = subprocess.run([sys.executable, "-m", "flexrig", "sim", "--direct", "--json", "--duration", "3"], capture_output=True, text=True, check=True)
+    s = json.loads(r.stdout)
+    assert set(METRIC_KEYS) <= set(s) and s["ticks"] == 3000 and s["rate_hz"] == 1000.0 and s["overruns"] == 0
+    assert s["tip_overshoot_pct"] < 2.0 and s["final_theta_error"] < 0.01
+
+
+def test_sim_direct_channel_option(capsys):
+    assert main(["sim", "--direct", "--json", "--duration", "2", "--channel", "strain:0:500", "--channel", "acceleration:1:1"]) == 0
+    assert json.loads(capsys.readouterr().out)["ticks"] == 2000
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [(["--kp", "-1"], "kp"), (["--kv", "nan"], "kv"), (["--rate", "0"], "rate"), (["--duration", "-2"], "duration"),
+     (["--theta-f", "7"], "setpoint"), (["--x-s", "3"], "location"), (["--channel", "strain:0"], "channel"),
+     (["--channel", "torsion:0:1"], "kind"), (["--modes", "0"], "modes"), (["--tip-mass", "-1"], "tip_mass"),
+     (["--kf", "abc"], "kf")],
+)
+def test_bad_options_are_one_line_and_exit_2(args, needle):
+    r = subprocess.run([sys.executable, "-m", "flexrig", "sim", "--direct", *args], capture_output=True, text=True)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in r.stderr
