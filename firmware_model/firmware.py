@@ -25,6 +25,7 @@ class Inputs:
     joint_age_s: float
     f: tuple[float, ...] = ()
     f_age_s: tuple[float, ...] = ()
+    driver_fault: bool = False  # the motor driver reports a fault or a tripped watchdog
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,6 +33,35 @@ class Command:
     torque_nm: float
     state: State
     faults: Fault
+
+
+@dataclass(frozen=True, slots=True)
+class Request:
+    """An operator request as plain values (the hal decodes frames into these).
+
+    kind: 'arm', 'disarm', 'reset', 'estop', 'setpoint' (value in rad) or 'gains' (kp, kv, kf)."""
+
+    kind: str
+    value: float = math.nan
+    kp: float = math.nan
+    kv: float = math.nan
+    kf: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class Status:
+    """The firmware's view, as reported on the bus."""
+
+    state: State
+    faults: Fault
+    last_result: "CommandResult"
+    theta_rad: float
+    tau_nm: float
+    integrals: tuple[float, ...]
+    v_ctrl: float
+    dt_margin: float
+    overruns: int
+    active_channels: int  # bit mask
 
 
 class CommandResult(IntEnum):
@@ -56,6 +86,9 @@ class Firmware:
         self.last_output: LawOutput | None = None
         self.records: list[TickRecord] = []
         self.record = True
+        self.overruns = 0
+        self._last_theta = math.nan
+        self._last_tau = 0.0
 
     # ---- operator requests (between ticks) ------------------------------------------------
     def boot(self) -> None:
@@ -113,8 +146,42 @@ class Firmware:
         self.gains = gains
         return self._answer(CommandResult.ACCEPTED)
 
+    def handle(self, req: Request) -> CommandResult:
+        """Dispatch an operator request; unknown kinds and bad gains are rejected, never raised."""
+        simple = {"arm": self.arm, "disarm": self.disarm, "reset": self.reset, "estop": self.estop}
+        if req.kind in simple:
+            return simple[req.kind]()
+        if req.kind == "setpoint":
+            return self.set_setpoint(req.value)
+        if req.kind == "gains":
+            if len(req.kf) != len(self.gains.channels):
+                return self._answer(CommandResult.REJECTED_VALUE)
+            try:
+                chans = tuple(replace(c, kf=k) for c, k in zip(self.gains.channels, req.kf))
+                gains = Gains(req.kp, req.kv, chans)
+            except ConfigError:
+                return self._answer(CommandResult.REJECTED_VALUE)
+            return self.set_gains(gains)
+        return self._answer(CommandResult.REJECTED_VALUE)
+
+    def status(self) -> Status:
+        out = self.last_output
+        return Status(
+            state=self.state,
+            faults=self.faults,
+            last_result=self.last_result,
+            theta_rad=self._last_theta,
+            tau_nm=self._last_tau,
+            integrals=self.law_state.integrals,
+            v_ctrl=out.v_ctrl if out and out.valid else 0.0,
+            dt_margin=out.dt_margin if out and out.valid else 0.0,
+            overruns=self.overruns,
+            active_channels=sum(1 << i for i, c in enumerate(self.gains.channels) if c.kf > 0),
+        )
+
     def note_overruns(self, consecutive: int) -> None:
-        """Called by the loop owner; K consecutive overruns latch OVERRUN."""
+        """Called by the loop owner on every overrun; K consecutive overruns latch OVERRUN."""
+        self.overruns += 1
         if consecutive >= self.config.overrun_fault_count:
             self._fault(Fault.OVERRUN)
 
@@ -128,6 +195,8 @@ class Firmware:
             causes |= Fault.ENCODER_INVALID
         if not inp.joint_age_s <= cfg.max_input_age_s:  # NaN age counts as stale
             causes |= Fault.ENCODER_STALE
+        if inp.driver_fault:
+            causes |= Fault.DRIVER_FAULT
         if len(inp.f) != len(self.gains.channels) or len(inp.f_age_s) != len(inp.f):
             causes |= Fault.CHANNEL_INVALID
         else:
@@ -166,6 +235,9 @@ class Firmware:
             else:
                 self._fault(Fault.TORQUE_INVALID)
         self.last_output = out
+        self._last_tau = tau
+        if inp is not None:
+            self._last_theta = inp.theta_rad
         if self.record:
             self._record(t, inp, out, tau)
         return Command(tau, self.state, self.faults)

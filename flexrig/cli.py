@@ -8,7 +8,10 @@ import sys
 from pathlib import Path
 
 from firmware_model import Channel, ConfigError, FirmwareConfig, Gains, Limits
+from hal.bus import BusError, add_bus_arguments, open_bus
 from sim_plant import BeamParams, ParameterError
+
+from .rigfile import RigFileError
 
 EXIT_USAGE = 2
 
@@ -63,18 +66,21 @@ def channel_spec(text: str) -> Channel:
         raise argparse.ArgumentTypeError(f"channel {text!r}: {e}") from None
 
 
-def add_plant_options(p: argparse.ArgumentParser) -> None:
+def add_plant_options(p: argparse.ArgumentParser, overrides: bool = False) -> None:
+    """Plant options; with overrides, unset options keep the rig file's values (default None)."""
     d = BeamParams()
     g = p.add_argument_group("plant (defaults: the paper's Section IV)")
-    g.add_argument("--model", choices=["amm", "fem"], default="amm", help="assumed modes or finite elements")
-    g.add_argument("--modes", type=count(1, 30), default=4, help="assumed modes (default 4)")
+    if overrides:
+        d = None
+    g.add_argument("--model", choices=["amm", "fem"], default=None if overrides else "amm", help="assumed modes or finite elements")
+    g.add_argument("--modes", type=count(1, 30), default=None if overrides else 4, help="assumed modes (default 4)")
     g.add_argument("--elements", type=count(1, 400), default=None, help="finite elements (default max(2*modes, 8))")
-    g.add_argument("--length", type=finite_float, default=d.length_m, help="L in m")
-    g.add_argument("--EI", type=finite_float, default=d.flexural_rigidity_nm2, help="EI in N m^2")
-    g.add_argument("--rho", type=finite_float, default=d.linear_density_kg_per_m, help="rho in kg/m")
-    g.add_argument("--hub-inertia", type=finite_float, default=d.hub_inertia_kgm2, help="I_h in kg m^2")
-    g.add_argument("--tip-mass", type=finite_float, default=d.tip_mass_kg, help="M_t in kg")
-    g.add_argument("--damping", type=finite_float, default=d.damping_ratio, help="modal damping ratio")
+    g.add_argument("--length", type=finite_float, default=d and d.length_m, help="L in m")
+    g.add_argument("--EI", type=finite_float, default=d and d.flexural_rigidity_nm2, help="EI in N m^2")
+    g.add_argument("--rho", type=finite_float, default=d and d.linear_density_kg_per_m, help="rho in kg/m")
+    g.add_argument("--hub-inertia", type=finite_float, default=d and d.hub_inertia_kgm2, help="I_h in kg m^2")
+    g.add_argument("--tip-mass", type=finite_float, default=d and d.tip_mass_kg, help="M_t in kg")
+    g.add_argument("--damping", type=finite_float, default=d and d.damping_ratio, help="modal damping ratio")
 
 
 def plant_from_args(a):
@@ -108,35 +114,156 @@ def cmd_paper(a) -> int:
     return 0
 
 
-# ---- sim -----------------------------------------------------------------------------------
-def firmware_config_from_args(a) -> FirmwareConfig:
-    channels = tuple(a.channel) if a.channel else ((Channel("strain", a.x_s, a.kf),) if a.kf > 0 else ())
-    gains = Gains(a.kp, a.kv, channels)
-    return FirmwareConfig(rate_hz=a.rate, gains=gains, limits=Limits(torque_limit_nm=a.torque_limit),
-                          theta_f_rad=a.theta_f, accumulation=a.accumulation)
+# ---- sim ---------------------------------------------------------------------------------
+def rig_from_args(a):
+    """The rig file (or the defaults) with the command-line overrides applied."""
+    from dataclasses import replace
+
+    from .rigfile import load_rig, validate
+
+    rig = load_rig(a.rig)
+    names = {"length": "length_m", "EI": "flexural_rigidity_nm2", "rho": "linear_density_kg_per_m", "hub_inertia": "hub_inertia_kgm2",
+             "tip_mass": "tip_mass_kg", "damping": "damping_ratio"}
+    plant = {names[k]: getattr(a, k) for k in names if getattr(a, k, None) is not None}
+    if plant:
+        rig = replace(rig, plant=replace(rig.plant, **plant))
+    model = {k: getattr(a, m) for k, m in (("kind", "model"), ("modes", "modes"), ("elements", "elements")) if getattr(a, m, None) is not None}
+    if model:
+        rig = replace(rig, model=replace(rig.model, **model))
+    fw = rig.firmware
+    gains = fw.gains
+    if a.feedback:
+        gains = replace(gains, channels=tuple(a.feedback))
+    elif a.kf is not None or a.x_s is not None:
+        base = gains.channels[0] if gains.channels else Channel("strain", 0.0, 0.0)
+        ch = replace(base, kind="strain", kf=a.kf if a.kf is not None else base.kf, location_m=a.x_s if a.x_s is not None else base.location_m)
+        gains = replace(gains, channels=(ch,) if ch.kf > 0 else ())
+        if a.x_s is not None and rig.strain_gauges:
+            rig = replace(rig, strain_gauges=(replace(rig.strain_gauges[0], location_m=a.x_s),) + rig.strain_gauges[1:])
+    gains = Gains(a.kp if a.kp is not None else gains.kp_nm_per_rad, a.kv if a.kv is not None else gains.kv_nms_per_rad, gains.channels)
+    rate = a.rate if a.rate is not None else rig.run.rate_hz
+    limits = replace(fw.limits, torque_limit_nm=a.torque_limit) if a.torque_limit is not None else fw.limits
+    fw = replace(fw, rate_hz=rate, gains=gains, limits=limits, theta_f_rad=a.theta_f if a.theta_f is not None else fw.theta_f_rad,
+                 accumulation=a.accumulation or fw.accumulation)
+    run = replace(rig.run, rate_hz=rate, duration_s=a.duration if a.duration is not None else rig.run.duration_s)
+    rig = replace(rig, firmware=fw, run=run)
+    return rig if a.direct else validate(rig)
+
+
+def print_summary(summ: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(summ))
+        return
+    for k, v in summ.items():
+        print(f"{k:26s} {v}")
 
 
 def cmd_sim(a) -> int:
-    from sim_plant.direct import run_direct
-    from sim_plant.trajectory import metrics
+    from .simrun import make_model
 
-    if not a.direct:
-        raise UsageError("the CAN rig is not available yet; run with --direct")
-    model = plant_from_args(a)
-    cfg = firmware_config_from_args(a)
-    for c in cfg.gains.channels:
-        model.output(c.kind, c.location_m)  # validates the location against the beam
-    run = run_direct(model, cfg, a.duration)
-    summary = metrics(run.trajectory)
-    summary.update(ticks=run.loop.stats.ticks, rate_hz=cfg.rate_hz, overruns=run.loop.stats.overruns,
-                   final_state=run.firmware.state.name)
-    if a.json:
-        print(json.dumps(summary))
-    else:
-        for k, v in summary.items():
-            print(f"{k:24s} {v}")
+    rig = rig_from_args(a)
+    if a.direct:
+        from sim_plant.direct import run_direct
+        from sim_plant.trajectory import metrics
+
+        model = make_model(rig)
+        for c in rig.firmware.gains.channels:
+            model.output(c.kind, c.location_m)  # validates the location against the beam
+        run = run_direct(model, rig.firmware, rig.run.duration_s)
+        summ = metrics(run.trajectory)
+        summ.update(ticks=run.loop.stats.ticks, rate_hz=rig.run.rate_hz, overruns=run.loop.stats.overruns,
+                    final_state=run.firmware.state.name)
+        print_summary(summ, a.json)
+        return 0
+    from hal.bus import open_bus
+    from hal.busload import bus_load
+
+    from .simrun import frame_counts, progress_bar, run_embedded, summary, write_outputs
+
+    out = Path(a.out) if a.out else fresh_out_dir()
+    out.mkdir(parents=True, exist_ok=True)
+    factory = None
+    if getattr(a, "interface", None) is not None:
+        open_bus(a).shutdown()  # fail early with one line if the bus cannot be opened
+        factory = lambda: open_bus(a)  # noqa: E731
+    run = run_embedded(rig, rig.run.duration_s, log_path=out / "can.log", progress=None if a.json else progress_bar(),
+                       bus_factory=factory)
+    summ = summary(run.trajectory, run.loop, rig.run.rate_hz, frame_counts(run.ports))
+    load = bus_load(run.ports["firmware"].codec, getattr(a, "bitrate", None) or rig.bus.bitrate)
+    summ.update(final_state=run.firmware.state.name, bitrate=getattr(a, "bitrate", None) or rig.bus.bitrate,
+                bus_load_pct=round(load["percent"], 2), wall_s=round(run.wall_s, 3), out_dir=str(out))
+    write_outputs(out, run, summ)
+    print_summary(summ, a.json)
     return 0
 
+
+def fresh_out_dir() -> Path:
+    import time as _t
+
+    base = Path.cwd() / _t.strftime("sim-out-%Y%m%d-%H%M%S")
+    p, i = base, 1
+    while p.exists():
+        p, i = Path(f"{base}-{i}"), i + 1
+    return p
+
+
+# ---- rig / firmware / ctl ---------------------------------------------------------------------
+def cmd_rig(a) -> int:
+    from .nodes import run_rig_process
+    from .rigfile import load_rig
+
+    rig = load_rig(a.rig)
+    bus = open_bus(a)
+    try:
+        out = run_rig_process(rig, bus, a.realtime, a.duration, a.log, a.summary, a.idle_exit)
+    finally:
+        bus.shutdown()
+    print(json.dumps(out))
+    return 0
+
+
+def cmd_firmware(a) -> int:
+    from .nodes import run_firmware_process
+    from .rigfile import load_rig
+
+    rig = load_rig(a.rig)
+    bus = open_bus(a)
+    try:
+        out = run_firmware_process(rig, bus, a.realtime, a.duration, a.log, a.telemetry)
+    finally:
+        bus.shutdown()
+    print(json.dumps(out))
+    return 0
+
+
+def cmd_ctl(a) -> int:
+    from .ctl import CtlTimeout, Operator, describe
+
+    if a.action == "setpoint" and a.value is None:
+        raise UsageError("setpoint needs a value in rad, e.g. `flexrig ctl setpoint 0.5`")
+    if a.action != "setpoint" and a.value is not None:
+        raise UsageError(f"{a.action} takes no value")
+    bus = open_bus(a)
+    op = Operator(bus)
+    try:
+        if a.action == "estop":
+            op.estop()
+            latest = op.status(a.timeout)
+        elif a.action == "status":
+            latest = op.status(a.timeout)
+        else:
+            latest = op.request(a.action, a.value or 0.0, a.timeout)
+    except CtlTimeout as e:
+        print(f"flexrig ctl: error: {e}", file=sys.stderr)
+        return 3
+    finally:
+        op.close()
+        bus.shutdown()
+    st = describe(op.codec, latest)
+    print(json.dumps(st) if a.json else "\n".join(f"{k:16s} {v}" for k, v in st.items()))
+    if a.action in ("arm", "disarm", "reset", "setpoint") and st.get("ConfigResult") != "ACCEPTED":
+        return 1
+    return 0
 
 def build_parser() -> Parser:
     p = Parser(prog="flexrig", description="Strain-feedback control of a flexible arm: plant, firmware, CAN rig.")
@@ -152,21 +279,51 @@ def build_parser() -> Parser:
     pa.add_argument("--workers", type=count(1, 64), default=2, help="processes (default 2)")
     pa.set_defaults(func=cmd_paper)
 
-    s = sub.add_parser("sim", help="run the firmware against the simulated plant")
-    s.add_argument("--direct", action="store_true", help="in-process, no bus (the fast path)")
-    s.add_argument("--kp", type=finite_float, default=14.58, help="N m/rad")
-    s.add_argument("--kv", type=finite_float, default=5.83, help="N m s/rad")
-    s.add_argument("--kf", type=finite_float, default=500.0, help="base-strain gain, N m^3/rad")
-    s.add_argument("--x-s", type=finite_float, default=0.0, help="strain gauge location in m")
-    s.add_argument("--channel", type=channel_spec, action="append", help="KIND:X:KF (repeatable; replaces --kf)")
-    s.add_argument("--theta-f", type=finite_float, default=0.5, help="setpoint in rad")
-    s.add_argument("--rate", type=finite_float, default=1000.0, help="loop rate in Hz")
-    s.add_argument("--duration", type=positive_float, default=10.0, help="simulated seconds")
-    s.add_argument("--torque-limit", type=finite_float, default=10.0, help="N m")
-    s.add_argument("--accumulation", choices=["increment", "rectangular"], default="increment")
+    s = sub.add_parser("sim", help="the rig and the firmware over CAN in one process (lockstep), or --direct")
+    s.add_argument("--direct", action="store_true", help="in-process, no bus (the fast path for studies)")
+    s.add_argument("--rig", help="rig file (TOML); default: the paper's kf = 500 case")
+    s.add_argument("--out", help="output folder (default: a fresh sim-out-* folder here)")
+    s.add_argument("--kp", type=finite_float, help="N m/rad (default 14.58)")
+    s.add_argument("--kv", type=finite_float, help="N m s/rad (default 5.83)")
+    s.add_argument("--kf", type=finite_float, help="base-strain gain, N m^3/rad (default 500)")
+    s.add_argument("--x-s", type=finite_float, help="strain gauge location in m (default 0)")
+    s.add_argument("--feedback", type=channel_spec, action="append", help="feedback channel KIND:X:KF (repeatable; replaces --kf)")
+    s.add_argument("--theta-f", type=finite_float, help="setpoint in rad (default 0.5)")
+    s.add_argument("--rate", type=finite_float, help="loop rate in Hz (default 1000)")
+    s.add_argument("--duration", type=positive_float, help="simulated seconds (default 10)")
+    s.add_argument("--torque-limit", type=finite_float, help="N m (default 10)")
+    s.add_argument("--accumulation", choices=["increment", "rectangular"])
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
-    add_plant_options(s)
+    add_plant_options(s, overrides=True)
+    add_bus_arguments(s)
     s.set_defaults(func=cmd_sim)
+
+    r = sub.add_parser("rig", help="the virtual rig (motor driver, strain amplifier, accelerometer) as a CAN process")
+    r.add_argument("--rig", help="rig file (TOML)")
+    r.add_argument("--realtime", action="store_true", help="free-running on the wall clock (default: lockstep)")
+    r.add_argument("--duration", type=positive_float, help="stop this many simulated seconds after the drive is enabled")
+    r.add_argument("--idle-exit", type=positive_float, default=10.0, help="stop after this many wall seconds without commands")
+    r.add_argument("--log", help="log file (.log candump, .blf, .asc, ...)")
+    r.add_argument("--summary", help="write the plant's metrics as JSON here on exit")
+    add_bus_arguments(r)
+    r.set_defaults(func=cmd_rig)
+
+    f = sub.add_parser("firmware", help="the firmware loop as a CAN process")
+    f.add_argument("--rig", help="rig file (TOML)")
+    f.add_argument("--realtime", action="store_true", help="fixed rate on the wall clock (default: lockstep, paced by the rig)")
+    f.add_argument("--duration", type=positive_float, help="stop this many seconds after entering RUNNING")
+    f.add_argument("--log", help="log file (.log candump, .blf, .asc, ...)")
+    f.add_argument("--telemetry", help="write per-tick telemetry CSV here on exit")
+    add_bus_arguments(f)
+    f.set_defaults(func=cmd_firmware)
+
+    c = sub.add_parser("ctl", help="operator host: arm, disarm, setpoint X, estop, reset, status")
+    c.add_argument("action", choices=["arm", "disarm", "setpoint", "estop", "reset", "status"])
+    c.add_argument("value", nargs="?", type=finite_float, help="setpoint in rad")
+    c.add_argument("--timeout", type=positive_float, default=3.0, help="seconds to wait for the firmware")
+    c.add_argument("--json", action="store_true")
+    add_bus_arguments(c)
+    c.set_defaults(func=cmd_ctl)
     return p
 
 
@@ -175,7 +332,7 @@ def main(argv: list[str] | None = None) -> int:
     a = parser.parse_args(argv)
     try:
         return a.func(a)
-    except (UsageError, ConfigError, ParameterError) as e:
+    except (UsageError, ConfigError, ParameterError, RigFileError, BusError) as e:
         print(f"flexrig {a.command}: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -33,16 +33,16 @@ def test_sim_direct_json_has_the_paper_metrics_and_run_facts():
     assert s["tip_overshoot_pct"] < 2.0 and s["final_theta_error"] < 0.01
 
 
-def test_sim_direct_channel_option(capsys):
-    assert main(["sim", "--direct", "--json", "--duration", "2", "--channel", "strain:0:500", "--channel", "acceleration:1:1"]) == 0
+def test_sim_direct_feedback_option(capsys):
+    assert main(["sim", "--direct", "--json", "--duration", "2", "--feedback", "strain:0:500", "--feedback", "acceleration:1:1"]) == 0
     assert json.loads(capsys.readouterr().out)["ticks"] == 2000
 
 
 @pytest.mark.parametrize(
     "args,needle",
     [(["--kp", "-1"], "kp"), (["--kv", "nan"], "kv"), (["--rate", "0"], "rate"), (["--duration", "-2"], "duration"),
-     (["--theta-f", "7"], "setpoint"), (["--x-s", "3"], "location"), (["--channel", "strain:0"], "channel"),
-     (["--channel", "torsion:0:1"], "kind"), (["--modes", "0"], "modes"), (["--tip-mass", "-1"], "tip_mass"),
+     (["--theta-f", "7"], "setpoint"), (["--x-s", "3"], "location"), (["--feedback", "strain:0"], "channel"),
+     (["--feedback", "torsion:0:1"], "kind"), (["--modes", "0"], "modes"), (["--tip-mass", "-1"], "tip_mass"),
      (["--kf", "abc"], "kf")],
 )
 def test_bad_options_are_one_line_and_exit_2(args, needle):

@@ -1,0 +1,76 @@
+"""`flexrig ctl`: the operator host.  Requests use a handshake: read the firmware's
+OpCounterEcho, send OperatorCommand with echo + 1, wait until the echo shows it, then report
+the firmware's ConfigResult and state."""
+from __future__ import annotations
+
+import time
+
+import can
+
+from hal.bus import Port
+from hal.codec import Codec
+
+REQUEST_CODES = {"arm": 1, "disarm": 2, "reset": 3, "setpoint": 4}
+STATUS = ("FwStatus", "FwTelemetry", "FwAccum")
+
+
+class CtlTimeout(Exception):
+    pass
+
+
+class Operator:
+    def __init__(self, bus: can.BusABC):
+        self.codec = Codec()
+        self.port = Port(bus, self.codec, self.codec.messages_for("OPERATOR"))
+        self.latest: dict[str, dict] = {}
+
+    def _pump(self, until, timeout_s: float) -> dict[str, dict]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for name, v in self.port.poll():
+                self.latest[name] = v
+                if until(name, v):
+                    return self.latest
+            self.port.wait(min(0.05, max(0.0, deadline - time.monotonic())))
+        raise CtlTimeout(f"no answer from the firmware within {timeout_s} s (is `flexrig firmware` running on this bus?)")
+
+    def status(self, timeout_s: float = 2.0) -> dict[str, dict]:
+        seen: set[str] = set()
+        return self._pump(lambda n, v: seen.add(n) or seen >= set(STATUS), timeout_s)
+
+    def request(self, kind: str, value: float = 0.0, timeout_s: float = 2.0) -> dict[str, dict]:
+        echo = int(self._pump(lambda n, v: n == "FwTelemetry", timeout_s)["FwTelemetry"]["OpCounterEcho"])
+        counter = (echo + 1) & 0xF
+        self.codec.set_counter("OperatorCommand", counter)
+        self.port.send("OperatorCommand", {"Request": REQUEST_CODES[kind], "Setpoint": value})
+        self.latest.pop("FwStatus", None)
+        self._pump(lambda n, v: n == "FwTelemetry" and int(v["OpCounterEcho"]) == counter and "FwStatus" in self.latest, timeout_s)
+        # The FwStatus of the same batch (sent just before this FwTelemetry) carries the answer.
+        return self.status(timeout_s)
+
+    def estop(self) -> None:
+        """Three frames with successive counters: at least two pass a receiver's repeat check."""
+        for _ in range(3):
+            self.port.send("EStop", {"EStopActive": 1})
+
+    def close(self) -> None:
+        self.port.close()
+
+
+def describe(codec: Codec, latest: dict[str, dict]) -> dict:
+    """Status frames as a flat dict with the DBC's value-table names."""
+    out: dict = {}
+    for name in STATUS:
+        if name not in latest:
+            continue
+        msg = codec.db.get_message_by_name(name)
+        for sig, v in latest[name].items():
+            if sig in ("CRC", "AliveCounter"):
+                continue
+            s = msg.get_signal_by_name(sig)
+            if s.choices and int(v) in s.choices and sig != "FaultFlags":
+                v = str(s.choices[int(v)])
+            out[sig] = v
+    flags = int(latest.get("FwStatus", {}).get("FaultFlags", 0))
+    out["Faults"] = [str(n) for b, n in codec.db.get_message_by_name("FwStatus").get_signal_by_name("FaultFlags").choices.items() if b and flags & b]
+    return out

@@ -1,0 +1,195 @@
+"""The rig file (TOML): plant, sensors, driver, firmware gains, loop and bus, in one place.
+
+Every key carries its unit in its name; unknown keys and bad values are one clear error naming
+the file, the table and the key.  With no file, the defaults are the paper's kf = 500 case."""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+
+from firmware_model import Channel, ConfigError, FirmwareConfig, Gains, Limits
+from hal.ports import ChannelSource
+from sim_plant import BeamParams, ParameterError
+from sim_plant.rig import AccelConfig, DriverConfig, GaugeConfig
+
+
+class RigFileError(ValueError):
+    """The rig file is unreadable or invalid; one line naming where."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    kind: str = "amm"
+    modes: int = 4
+    elements: int = 8
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    rate_hz: float = 1000.0
+    duration_s: float = 10.0
+    mode: str = "lockstep"  # or "realtime"
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    interface: str = "virtual"
+    channel: str = "flexrig"
+    bitrate: int = 1_000_000
+
+
+@dataclass(frozen=True)
+class Rig:
+    plant: BeamParams = BeamParams()
+    model: ModelConfig = ModelConfig()
+    run: RunConfig = RunConfig()
+    firmware: FirmwareConfig = FirmwareConfig()
+    driver: DriverConfig = DriverConfig()
+    strain_gauges: tuple[GaugeConfig, ...] = (GaugeConfig(),)
+    accelerometer: AccelConfig = AccelConfig()
+    bus: BusConfig = BusConfig()
+    source: str = "<defaults>"
+
+    def channel_sources(self) -> list[ChannelSource]:
+        """Map each firmware channel to the device that measures it (the rig's wiring)."""
+        out = []
+        L = self.plant.length_m
+        for i, ch in enumerate(self.firmware.gains.channels):
+            if ch.kind == "strain":
+                idx = [j for j, g in enumerate(self.strain_gauges) if abs(g.location_m - ch.location_m) < 1e-9]
+                if not idx:
+                    raise RigFileError(f"{self.source}: firmware channel {i} reads strain at {ch.location_m} m but no strain gauge is fitted there")
+                g = self.strain_gauges[idx[0]]
+                out.append(ChannelSource("StrainSample", f"Strain{idx[0]}", 1e-6 / g.neutral_axis_m))
+            elif ch.kind == "acceleration":
+                if abs(ch.location_m - L) > 1e-9:
+                    raise RigFileError(f"{self.source}: firmware channel {i}: the accelerometer is at the tip ({L} m), not at {ch.location_m} m")
+                out.append(ChannelSource("TipAccel", "TipAcceleration", 1.0))
+            else:
+                raise RigFileError(f"{self.source}: firmware channel {i}: no device on the rig measures {ch.kind!r} (use --direct)")
+        return out
+
+
+def _table(cls, data, where: str):
+    if not isinstance(data, dict):
+        raise RigFileError(f"{where} must be a table")
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise RigFileError(f"{where}: unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+    for f in fields(cls):
+        if f.name in data and f.type in ("float", "int") and (isinstance(data[f.name], bool) or not isinstance(data[f.name], (int, float))):
+            raise RigFileError(f"{where}.{f.name} must be a number, got {data[f.name]!r}")
+    try:
+        obj = cls(**data)
+    except (ConfigError, ParameterError, TypeError) as e:
+        raise RigFileError(f"{where}: {e}") from None
+    return obj
+
+
+def _check_positive(where: str, obj, names) -> None:
+    for n in names:
+        v = getattr(obj, n)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise RigFileError(f"{where}.{n} must be a finite number > 0, got {v!r}")
+
+
+FIRMWARE_KEYS = {"kp_nm_per_rad", "kv_nms_per_rad", "theta_f_rad", "torque_limit_nm", "theta_min_rad", "theta_max_rad",
+                 "accumulation", "max_input_age_s", "overrun_fault_count", "channels"}
+
+
+def _firmware(data: dict, rate_hz: float, where: str) -> FirmwareConfig:
+    if not isinstance(data, dict):
+        raise RigFileError(f"{where} must be a table")
+    unknown = sorted(set(data) - FIRMWARE_KEYS)
+    if unknown:
+        raise RigFileError(f"{where}: unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(FIRMWARE_KEYS))})")
+    d = FirmwareConfig()
+    chans = data.get("channels")
+    try:
+        channels = d.gains.channels if chans is None else tuple(_table(Channel, c, f"{where}.channels[{i}]") for i, c in enumerate(chans))
+        gains = Gains(data.get("kp_nm_per_rad", d.gains.kp_nm_per_rad), data.get("kv_nms_per_rad", d.gains.kv_nms_per_rad), channels)
+        limits = Limits(data.get("torque_limit_nm", d.limits.torque_limit_nm), data.get("theta_min_rad", d.limits.theta_min_rad),
+                        data.get("theta_max_rad", d.limits.theta_max_rad))
+        return FirmwareConfig(rate_hz=rate_hz, gains=gains, limits=limits, theta_f_rad=data.get("theta_f_rad", d.theta_f_rad),
+                              accumulation=data.get("accumulation", d.accumulation),
+                              max_input_age_s=data.get("max_input_age_s", d.max_input_age_s),
+                              overrun_fault_count=data.get("overrun_fault_count", d.overrun_fault_count))
+    except (ConfigError, TypeError) as e:
+        raise RigFileError(f"{where}: {e}") from None
+
+
+TOP = {"plant", "model", "run", "firmware", "driver", "strain_gauges", "accelerometer", "bus"}
+
+
+def load_rig(path: str | Path | None) -> Rig:
+    if path is None:
+        return validate(Rig())
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except OSError as e:
+        raise RigFileError(f"cannot read rig file {p}: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise RigFileError(f"rig file {p} is not valid TOML: {e}") from None
+    return rig_from_dict(data, str(p))
+
+
+def rig_from_dict(data: dict, source: str = "<dict>") -> Rig:
+    unknown = sorted(set(data) - TOP)
+    if unknown:
+        raise RigFileError(f"{source}: unknown table(s) {', '.join(unknown)} (known: {', '.join(sorted(TOP))})")
+    try:
+        plant = BeamParams.from_mapping(data.get("plant", {}))
+    except (ParameterError, TypeError) as e:
+        raise RigFileError(f"{source} [plant]: {e}") from None
+    run = _table(RunConfig, data.get("run", {}), f"{source} [run]")
+    gauges = data.get("strain_gauges")
+    rig = Rig(
+        plant=plant,
+        model=_table(ModelConfig, data.get("model", {}), f"{source} [model]"),
+        run=run,
+        firmware=_firmware(data.get("firmware", {}), run.rate_hz, f"{source} [firmware]"),
+        driver=_table(DriverConfig, data.get("driver", {}), f"{source} [driver]"),
+        strain_gauges=Rig.strain_gauges if gauges is None else tuple(_table(GaugeConfig, g, f"{source} [[strain_gauges]][{i}]") for i, g in enumerate(gauges)),
+        accelerometer=_table(AccelConfig, data.get("accelerometer", {}), f"{source} [accelerometer]"),
+        bus=_table(BusConfig, data.get("bus", {}), f"{source} [bus]"),
+        source=source,
+    )
+    return validate(rig)
+
+
+def validate(rig: Rig) -> Rig:
+    s = rig.source
+    if rig.model.kind not in ("amm", "fem"):
+        raise RigFileError(f"{s} [model].kind must be 'amm' or 'fem', got {rig.model.kind!r}")
+    for n in ("modes", "elements"):
+        v = getattr(rig.model, n)
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 400:
+            raise RigFileError(f"{s} [model].{n} must be an integer in [1, 400], got {v!r}")
+    _check_positive(f"{s} [run]", rig.run, ["rate_hz", "duration_s"])
+    if rig.run.mode not in ("lockstep", "realtime"):
+        raise RigFileError(f"{s} [run].mode must be 'lockstep' or 'realtime', got {rig.run.mode!r}")
+    _check_positive(f"{s} [driver]", rig.driver, ["torque_limit_nm", "watchdog_s"])
+    if len(rig.strain_gauges) > 2:
+        raise RigFileError(f"{s}: the strain amplifier has 2 inputs (StrainSample.Strain0/1), {len(rig.strain_gauges)} gauges given")
+    for i, g in enumerate(rig.strain_gauges):
+        w = f"{s} [[strain_gauges]][{i}]"
+        _check_positive(w, g, ["neutral_axis_m", "adc_step_ustrain"])
+        if not 0 <= g.location_m < rig.plant.length_m:
+            raise RigFileError(f"{w}.location_m must be in [0, L = {rig.plant.length_m}) m, got {g.location_m!r}")
+        if g.noise_ustrain < 0 or not isinstance(g.latency_samples, int) or g.latency_samples < 0:
+            raise RigFileError(f"{w}: noise_ustrain and latency_samples must be >= 0 (latency an integer)")
+    a = rig.accelerometer
+    _check_positive(f"{s} [accelerometer]", a, ["range_m_s2"])
+    if a.noise_m_s2 < 0 or not isinstance(a.latency_samples, int) or a.latency_samples < 0:
+        raise RigFileError(f"{s} [accelerometer]: noise_m_s2 and latency_samples must be >= 0 (latency an integer)")
+    rig.channel_sources()  # the wiring must exist
+    return rig
+
+
+def with_overrides(rig: Rig, **fw) -> Rig:
+    """The rig with firmware fields replaced (used by command-line options)."""
+    return replace(rig, firmware=replace(rig.firmware, **fw))

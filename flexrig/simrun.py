@@ -1,0 +1,184 @@
+"""Running the rig and the firmware on a bus: the embedded lockstep job (`flexrig sim`) and
+the two sides as separate processes (`flexrig rig`, `flexrig firmware`)."""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import can
+import numpy as np
+
+from firmware_model import Firmware, Loop, RealTimeClock, SimulatedClock, State
+from hal.bus import Port, open_logger
+from hal.codec import Codec
+from hal.firmware_io import FirmwareBus
+from sim_plant import build_model
+from sim_plant.rig import CanRig
+from sim_plant.trajectory import Trajectory, metrics
+
+from .rigfile import Rig, RigFileError
+
+
+class LockstepClock(SimulatedClock):
+    """Simulated time whose advance also advances the world (the rig) to the new time."""
+
+    def __init__(self, advance: Callable[[float], None]):
+        super().__init__(0.0)
+        self.advance = advance
+
+    def sleep_until(self, deadline: float) -> None:
+        super().sleep_until(deadline)
+        self.advance(self.t)
+
+
+def check_torque_range(rig: Rig, codec: Codec) -> None:
+    lo, hi = codec.signal_range("TorqueCommand", "TorqueCmd")
+    lim = rig.firmware.limits.torque_limit_nm
+    if lim > min(-lo, hi):
+        raise RigFileError(f"{rig.source}: torque_limit_nm {lim} exceeds what TorqueCommand.TorqueCmd can carry ({hi} N m)")
+
+
+def make_model(rig: Rig):
+    return build_model(rig.plant, rig.model.kind, rig.model.modes, rig.model.elements)
+
+
+def make_rig(port: Port, rig: Rig) -> CanRig:
+    return CanRig(port, make_model(rig), 1.0 / rig.run.rate_hz, rig.driver, rig.strain_gauges, rig.accelerometer)
+
+
+def make_firmware(port: Port, rig: Rig) -> tuple[Firmware, FirmwareBus]:
+    fw = Firmware(rig.firmware)
+    return fw, FirmwareBus(port, rig.channel_sources(), fw.handle, fw.status)
+
+
+@dataclass
+class EmbeddedRun:
+    trajectory: Trajectory
+    firmware: Firmware
+    loop: Loop
+    rig: CanRig
+    ports: dict[str, Port]
+    wall_s: float
+
+
+def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, progress: Callable[[float], None] | None = None,
+                 bus_factory: Callable[[], can.BusABC] | None = None) -> EmbeddedRun:
+    """Rig, firmware and operator in one process on python-can's virtual bus, in lockstep.
+
+    Each tick: the clock advances the rig to t_k (it takes the torque sent at t_{k-1}, steps the
+    exact ZOH plant and publishes the sensor frames of t_k), then the firmware reads those frames,
+    computes and sends its torque.  Every frame is logged once, by its sender, at simulated time."""
+    codec_fw, codec_rig, codec_op = Codec(), Codec(), Codec()  # each node keeps its own counters
+    check_torque_range(rig, codec_fw)
+    channel = f"flexrig-{uuid.uuid4().hex[:8]}"
+    factory = bus_factory or (lambda: can.Bus(interface="virtual", channel=channel))
+    logger = open_logger(str(log_path)) if log_path else None
+    buses = [factory() for _ in range(3)]
+    ports = {
+        "firmware": Port(buses[0], codec_fw, codec_fw.messages_for("FIRMWARE"), logger, channel_name="can0", log_received=False),
+        "rig": Port(buses[1], codec_rig, codec_rig.messages_for("HUB_DRIVER"), logger, channel_name="can0", log_received=False),
+        "operator": Port(buses[2], codec_op, codec_op.messages_for("OPERATOR"), logger, channel_name="can0", log_received=False),
+    }
+    try:
+        canrig = make_rig(ports["rig"], rig)
+        fw, hw = make_firmware(ports["firmware"], rig)
+        loop = Loop(fw, hw, LockstepClock(canrig.advance_to), rig.run.rate_hz)
+        fw.boot()
+        ports["operator"].send("OperatorCommand", {"Request": 1, "Setpoint": 0.0}, 0.0)  # ARM, as `flexrig ctl arm` would
+        ticks = int(round(duration_s * rig.run.rate_hz))
+        t0 = time.perf_counter()
+        report = (lambda n: progress(n / ticks)) if progress else None
+        loop.run(ticks=ticks, progress=report)
+        loop.clock.sleep_until(ticks * loop.period)  # the plant takes the last command
+        wall = time.perf_counter() - t0
+    finally:
+        for p in ports.values():
+            p.close()
+        for b in buses:
+            b.shutdown()
+        if logger is not None:
+            logger.stop()
+    t, X, tau = canrig.trajectory_arrays()
+    I = np.array([r.integrals for r in fw.records]).reshape(len(fw.records), -1)
+    I = np.vstack([I, I[-1:]]) if len(I) else np.zeros((len(t), 0))
+    n = min(len(t), len(I))
+    g = fw.gains
+    tr = Trajectory(canrig.model, t[:n], X[:n], tau[:n], I[:n], g.kp_nm_per_rad, g.kf, fw.theta_f)
+    return EmbeddedRun(tr, fw, loop, canrig, ports, wall)
+
+
+def frame_counts(ports: dict[str, Port]) -> dict:
+    sent = sum(p.sent for p in ports.values())
+    received = sum(p.rx.stats.accepted for p in ports.values())
+    dropped = {}
+    for p in ports.values():
+        for k, v in p.rx.stats.dropped.items():
+            dropped[k] = dropped.get(k, 0) + v
+    return {"frames_sent": sent, "frames_received": received, "frames_dropped": sum(dropped.values()),
+            "frames_dropped_by_reason": dropped, "frames_lost": sum(p.rx.stats.lost for p in ports.values()),
+            "send_errors": sum(p.send_errors for p in ports.values())}
+
+
+def summary(tr: Trajectory, loop: Loop, rate_hz: float, extra: dict) -> dict:
+    s = metrics(tr)
+    s.update(ticks=loop.stats.ticks, rate_hz=rate_hz, overruns=loop.stats.overruns)
+    s.update(extra)
+    return s
+
+
+def write_outputs(out: Path, run: EmbeddedRun, summ: dict) -> None:
+    from firmware_model.telemetry import write_csv
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
+    with open(out / "telemetry.csv", "w", newline="") as fh:
+        write_csv(fh, run.firmware.records, run.loop.stats.timing_rows(), len(run.firmware.gains.channels))
+    plot_run(out / "run.png", run.trajectory)
+
+
+def plot_run(path: Path, tr: Trajectory) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(4, 1, figsize=(7, 8), sharex=True, dpi=100)
+    ax[0].plot(tr.t, tr.theta, label="hub $\\theta$")
+    ax[0].plot(tr.t, tr.tip_angle, "--", label="tip $p(L,t)/L$")
+    ax[0].axhline(tr.theta_f, color="k", lw=0.6)
+    ax[0].set_ylabel("angle (rad)")
+    ax[0].legend()
+    ax[1].plot(tr.t, tr.tau)
+    ax[1].set_ylabel("torque (N m)")
+    ax[2].plot(tr.t, tr.base_strain)
+    ax[2].set_ylabel("$y''(0,t)$ (1/m)")
+    ax[3].plot(tr.t, tr.lyapunov)
+    ax[3].set_ylabel("V (J)")
+    ax[3].set_xlabel("time (s)")
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def progress_bar(stream=sys.stderr) -> Callable[[float], None]:
+    last = [-1]
+
+    def show(frac: float) -> None:
+        pct = int(frac * 100)
+        if pct != last[0] and stream.isatty() or pct in (0, 25, 50, 75, 100) and pct != last[0]:
+            last[0] = pct
+            bar = "#" * (pct // 4)
+            stream.write(f"\r[{bar:25s}] {pct:3d}%")
+            if pct >= 100:
+                stream.write("\n")
+            stream.flush()
+
+    return show

@@ -1,0 +1,160 @@
+"""Buses and ports over python-can.
+
+`open_bus` takes python-can's own -i/-c/-b (and its config file and CAN_* environment when they
+are not given).  A `Port` is one node's connection: it sends DBC messages by name (counter + CRC
+applied), receives through the E2E checks, and logs every frame it sends or receives through a
+python-can logger (candump -L `.log`, `.blf`, `.asc`, ... by file extension)."""
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Callable, Iterator
+
+import can
+import can.cli
+
+from .codec import Codec, Drop, E2EReceiver
+
+
+class BusError(Exception):
+    """The bus could not be opened; one-line message."""
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    """-i/--interface, -c/--channel, -b/--bitrate, --bus-kwargs ... exactly as python-can's tools."""
+    can.cli.add_bus_arguments(parser)
+
+
+def open_bus(namespace: argparse.Namespace | None = None, **kwargs) -> can.BusABC:
+    """A python-can bus from parsed arguments (python-can's config file / environment fill the
+    gaps) or from keyword arguments."""
+    try:
+        if namespace is not None:
+            return can.cli.create_bus_from_namespace(namespace, **kwargs)
+        return can.Bus(**kwargs)
+    except (argparse.ArgumentError, can.CanError, OSError, ValueError, ImportError, TypeError) as e:
+        cause = e.__cause__ or e
+        where = {k: getattr(namespace, k) for k in ("interface", "channel", "bitrate") if namespace is not None and k in namespace} or kwargs
+        raise BusError(f"cannot open CAN bus {where}: {type(cause).__name__}: {cause}") from None
+
+
+def open_logger(path: str) -> can.Listener:
+    """python-can's logger for the file's extension (.log is candump -L, read by cantools decode
+    and python -m can.player)."""
+    return can.Logger(path)
+
+
+class Port:
+    """A node on a bus: send by message name, poll decoded messages, count drops.
+
+    With `threaded`, frames are received by python-can's Notifier into a BufferedReader (for a
+    free-running real-time process); otherwise poll() drains bus.recv(0) in the caller's thread
+    (deterministic lockstep)."""
+
+    def __init__(self, bus: can.BusABC, codec: Codec, accept: set[str] | None = None, logger: can.Listener | None = None,
+                 threaded: bool = False, channel_name: str | None = None, log_received: bool = True):
+        self.bus = bus
+        self.codec = codec
+        self.rx = E2EReceiver(codec, accept)
+        self.logger = logger
+        self.log_received = log_received
+        self.channel_name = channel_name
+        self.sent = 0
+        self.send_errors = 0
+        self._pending: list[can.Message] = []
+        self._reader: can.BufferedReader | None = None
+        self._notifier: can.Notifier | None = None
+        if threaded:
+            self._reader = can.BufferedReader()
+            listeners: list[can.Listener] = [self._reader]
+            if logger is not None and log_received:
+                listeners.append(logger)
+            self._notifier = can.Notifier(bus, listeners, timeout=0.05)
+
+    def send(self, name: str, values: dict[str, float], t: float | None = None) -> bool:
+        """Encode and send; a bus error is counted and reported as False, never raised."""
+        fid, payload = self.codec.encode(name, values)
+        msg = can.Message(arbitration_id=fid, data=payload, is_extended_id=False, is_rx=False, timestamp=time.time() if t is None else t,
+                          channel=self.channel_name)
+        try:
+            self.bus.send(msg)
+        except (can.CanError, OSError):
+            self.send_errors += 1
+            return False
+        self.sent += 1
+        if self.logger is not None:
+            self.logger.on_message_received(msg)
+        return True
+
+    def _raw(self) -> Iterator[can.Message]:
+        yield from self._pending
+        self._pending.clear()
+        if self._reader is not None:
+            while (m := self._reader.get_message(0.0)) is not None:
+                yield m
+            return
+        while True:
+            try:
+                m = self.bus.recv(0.0)
+            except (can.CanError, OSError):
+                return
+            if m is None:
+                return
+            yield m
+
+    def poll(self, t: float | None = None) -> Iterator[tuple[str, dict]]:
+        """Every pending frame that passes the E2E checks, decoded; drops are counted in rx.stats."""
+        for m in self._raw():
+            if m.is_error_frame or m.is_remote_frame:
+                continue
+            if self.logger is not None and self.log_received and self._notifier is None:
+                if t is not None:
+                    m.timestamp = t
+                self.logger.on_message_received(m)
+            r = self.rx.decode(m.arbitration_id, bytes(m.data), m.is_extended_id)
+            if r is not None and not isinstance(r, Drop):
+                yield r
+
+    def wait(self, timeout: float) -> bool:
+        """Block until a frame is pending (or timeout s pass); True if one is."""
+        if self._pending:
+            return True
+        if self._reader is not None:
+            m = self._reader.get_message(timeout)
+        else:
+            try:
+                m = self.bus.recv(timeout)
+            except (can.CanError, OSError):
+                m = None
+        if m is None:
+            return False
+        self._pending.append(m)
+        return True
+
+    def close(self) -> None:
+        if self._notifier is not None:
+            self._notifier.stop()
+            self._notifier = None
+
+
+class Schedule:
+    """Absolute-deadline schedule of cyclic messages on the caller's clock (due += cycle, so it
+    never drifts).  python-can's send_periodic keeps its own wall-clock thread and sends fixed
+    data; here the data are sampled at the tick and time may be simulated, so the loop owner's
+    clock decides."""
+
+    def __init__(self, codec: Codec, names: list[str], t0: float = 0.0):
+        self.cycles = {n: codec.spec(n).cycle_s for n in names}
+        self.due = {n: t0 for n in names}
+
+    def due_now(self, t: float, eps: float = 1e-9) -> list[str]:
+        out = []
+        for n, cyc in self.cycles.items():
+            if t + eps >= self.due[n]:
+                out.append(n)
+                while self.due[n] <= t + eps:
+                    self.due[n] += cyc
+        return out
+
+
+Clock = Callable[[], float]

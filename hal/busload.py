@@ -1,0 +1,23 @@
+"""Bus load of the schema at its cycle times, with worst-case bit stuffing (classic CAN)."""
+from __future__ import annotations
+
+from .codec import Codec
+
+
+def frame_bits(length: int, extended: bool = False) -> int:
+    """Worst-case bits on the wire for a data frame, interframe space included.
+
+    Stuffable part: SOF + arbitration + control + data + CRC = 34 (standard) or 54 (extended)
+    + 8n bits, one stuff bit per 4 after the first; then CRC delimiter, ACK, EOF, IFS = 13 bits."""
+    stuffable = (54 if extended else 34) + 8 * length
+    return stuffable + (stuffable - 1) // 4 + 13
+
+
+def bus_load(codec: Codec, bitrate: int, rate_scale: float = 1.0) -> dict:
+    """Bits per second of every cyclic message, and the total as a percent of bitrate."""
+    per = {}
+    for spec in codec.by_name.values():
+        if spec.cycle_s:
+            per[spec.name] = frame_bits(spec.length, spec.message.is_extended_frame) / spec.cycle_s * rate_scale
+    total = sum(per.values())
+    return {"bits_per_s": total, "percent": 100.0 * total / bitrate, "per_message_bits_per_s": per}

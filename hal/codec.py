@@ -1,0 +1,164 @@
+"""The DBC codec: cantools compiled once, plus AUTOSAR E2E profile 2 (cantools.autosar).
+
+Everything numeric about a frame (ID, length, scaling, range, cycle time, E2E data ID) comes from
+the DBC; Python code only names messages and signals."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+
+import cantools
+from cantools.autosar import apply_profile2_crc, check_profile2_crc
+
+from dbc import DBC_DIR
+
+DEFAULT_DBC = DBC_DIR / "flexrig.dbc"
+COUNTER = "AliveCounter"
+CRC = "CRC"
+
+
+class Drop(Enum):
+    """Why a received frame was dropped (every drop is counted)."""
+
+    UNKNOWN_ID = "unknown_id"
+    WRONG_LENGTH = "wrong_length"
+    BAD_CRC = "bad_crc"
+    COUNTER_JUMP = "counter_jump"
+    REPEATED = "repeated"
+    UNDECODABLE = "undecodable"
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    name: str
+    frame_id: int
+    length: int
+    data_id: int
+    max_delta: int
+    cycle_s: float | None  # None for event messages
+    message: cantools.database.can.Message
+    ranges: dict[str, tuple[float, float]]
+
+
+@dataclass
+class E2EStats:
+    received: int = 0
+    accepted: int = 0
+    ignored: int = 0  # valid DBC messages addressed to other nodes (not a drop)
+    lost: int = 0  # frames missing in the counter sequence but within max delta
+    dropped: dict[str, int] = field(default_factory=lambda: {d.value: 0 for d in Drop})
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(self.dropped.values())
+
+
+class Codec:
+    """Encode and decode every message of one DBC, with E2E protection."""
+
+    def __init__(self, path: Path | str = DEFAULT_DBC):
+        self.path = Path(path)
+        self.db = cantools.database.load_file(str(self.path), strict=True)
+        self.by_name: dict[str, MessageSpec] = {}
+        self.by_id: dict[int, MessageSpec] = {}
+        for m in self.db.messages:
+            attrs = m.dbc.attributes if m.dbc else {}
+            spec = MessageSpec(
+                name=m.name,
+                frame_id=m.frame_id,
+                length=m.length,
+                data_id=int(attrs["E2EDataID"].value) if "E2EDataID" in attrs else 0,
+                max_delta=int(attrs["E2EMaxDeltaCounter"].value) if "E2EMaxDeltaCounter" in attrs else 2,
+                cycle_s=m.cycle_time / 1000.0 if m.cycle_time else None,
+                message=m,
+                ranges={s.name: (float(s.minimum), float(s.maximum)) for s in m.signals},
+            )
+            self.by_name[m.name] = spec
+            self.by_id[m.frame_id] = spec
+        self._tx_counter: dict[str, int] = {name: 0 for name in self.by_name}
+
+    def messages_for(self, node: str) -> set[str]:
+        """Names of the messages the DBC lists `node` as a receiver of."""
+        return {m.name for m in self.db.messages if any(node in s.receivers for s in m.signals)}
+
+    def spec(self, name: str) -> MessageSpec:
+        return self.by_name[name]
+
+    def signal_range(self, message: str, signal: str) -> tuple[float, float]:
+        return self.by_name[message].ranges[signal]
+
+    def resolution(self, message: str, signal: str) -> float:
+        return float(self.by_name[message].message.get_signal_by_name(signal).scale)
+
+    def set_counter(self, name: str, value: int) -> None:
+        """Seed the next AliveCounter of a message (an operator resuming a sequence)."""
+        self._tx_counter[name] = value & 0xF
+
+    def encode(self, name: str, values: dict[str, float]) -> tuple[int, bytes]:
+        """(frame_id, payload) with the sender's next AliveCounter and the E2E CRC.
+
+        Values outside a signal's DBC range are clipped to it (a sensor saturates, it does not
+        wrap); a non-finite value is a programming error upstream and raises ValueError."""
+        spec = self.by_name[name]
+        data = {CRC: 0, COUNTER: self._tx_counter[name]}
+        for sig, v in values.items():
+            if not math.isfinite(v):
+                raise ValueError(f"{name}.{sig}: cannot encode non-finite value {v!r}")
+            lo, hi = spec.ranges[sig]
+            data[sig] = lo if v < lo else hi if v > hi else v
+        for sig in spec.ranges:
+            data.setdefault(sig, 0)
+        self._tx_counter[name] = (self._tx_counter[name] + 1) & 0xF
+        payload = spec.message.encode(data, scaling=True, padding=False, strict=True)
+        return spec.frame_id, bytes(apply_profile2_crc(payload, spec.data_id))
+
+
+class E2EReceiver:
+    """Receive side of E2E profile 2 for one node: length, CRC and counter checks per message.
+
+    Counter policy (AUTOSAR's MaxDeltaCounter): delta = (counter - last) mod 16;
+    0 -> repeated frame, dropped; 1..max_delta -> accepted (delta - 1 frames were lost);
+    larger -> dropped as a counter jump, and the receiver resynchronises on it."""
+
+    def __init__(self, codec: Codec, accept: set[str] | None = None):
+        self.codec = codec
+        self.accept = accept  # message names this node listens to (None: all in the DBC)
+        self.last: dict[int, int] = {}
+        self.stats = E2EStats()
+
+    def decode(self, frame_id: int, data: bytes, is_extended: bool = False) -> tuple[str, dict] | Drop | None:
+        """(name, values), a Drop (counted), or None for a DBC message meant for another node."""
+        st = self.stats
+        st.received += 1
+        spec = None if is_extended else self.codec.by_id.get(frame_id)
+        if spec is None:
+            return self._drop(Drop.UNKNOWN_ID)
+        if self.accept is not None and spec.name not in self.accept:
+            st.ignored += 1
+            return None
+        if len(data) != spec.length:
+            return self._drop(Drop.WRONG_LENGTH)
+        if not check_profile2_crc(data, spec.data_id):
+            return self._drop(Drop.BAD_CRC)
+        counter = data[1] & 0xF
+        last = self.last.get(frame_id)
+        self.last[frame_id] = counter
+        if last is not None:
+            delta = (counter - last) & 0xF
+            if delta == 0:
+                return self._drop(Drop.REPEATED)
+            if delta > spec.max_delta:
+                return self._drop(Drop.COUNTER_JUMP)
+            st.lost += delta - 1
+        try:
+            values = spec.message.decode(data, decode_choices=False, scaling=True)
+        except Exception:  # cantools raises several types for undecodable payloads
+            return self._drop(Drop.UNDECODABLE)
+        st.accepted += 1
+        return spec.name, values
+
+    def _drop(self, why: Drop) -> Drop:
+        self.stats.dropped[why.value] += 1
+        return why

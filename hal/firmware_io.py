@@ -1,0 +1,113 @@
+"""The firmware's hardware role on a CAN bus: read() decodes sensor and operator frames into
+plain Inputs and Requests; write() sends the torque every tick and the status on its DBC cycle."""
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable
+
+from firmware_model import Command, CommandResult, Inputs, Request, State, Status
+
+from .bus import Port, Schedule
+from .ports import ChannelSource, SensorPort
+
+FIRMWARE_RX = {"MotorFeedback", "StrainSample", "TipAccel", "OperatorCommand", "GainConfig", "GainConfigKf", "EStop"}
+STATUS_MESSAGES = ["FwStatus", "FwTelemetry", "FwAccum"]
+REQUESTS = {1: "arm", 2: "disarm", 3: "reset", 4: "setpoint"}
+DRIVER_FAULT_STATES = {2, 3}  # DriverStatus WATCHDOG_TRIPPED, FAULT (DBC value table)
+
+
+class FirmwareBus:
+    def __init__(self, port: Port, channels: list[ChannelSource], handle: Callable[[Request], CommandResult],
+                 status: Callable[[], Status]):
+        self.port = port
+        self.channels = channels
+        self.handle = handle
+        self.status = status
+        self.sensors: dict[str, SensorPort] = {n: SensorPort() for n in ("MotorFeedback", "StrainSample", "TipAccel")}
+        self.schedule = Schedule(port.codec, STATUS_MESSAGES)
+        self._staged_kf: tuple[float, float] = (math.nan, math.nan)
+        self.requests = 0
+        self.op_counter_echo = 0
+
+    # ---- read ----------------------------------------------------------------------------
+    def _ingest(self, t: float) -> None:
+        for name, values in self.port.poll(t):
+            if name in self.sensors:
+                self.sensors[name].put(values, t)
+            else:
+                self._operator(name, values)
+
+    def wait_fresh(self, t: float, timeout_s: float) -> bool:
+        """Lockstep pacing across processes: take frames until every sensor the loop needs has
+        a new sample (True) or timeout_s of wall time pass (False: the inputs will be stale)."""
+        needed = {"MotorFeedback"} | {c.message for c in self.channels}
+        before = {n: self.sensors[n].updates for n in needed}
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self._ingest(t)
+            if all(self.sensors[n].updates > before[n] for n in needed):
+                return True
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or not self.port.wait(min(remaining, 0.05)) and time.monotonic() >= deadline:
+                return False
+
+    def read(self, t: float, period: float) -> Inputs:
+        self._ingest(t)
+        fb = self.sensors["MotorFeedback"]
+        f, ages = [], []
+        for ch in self.channels:
+            s = self.sensors[ch.message]
+            f.append(s.get(ch.signal) * ch.scale)
+            ages.append(s.age(t))
+        return Inputs(
+            theta_rad=fb.get("EncoderAngle"),
+            thetadot_rad_s=fb.get("HubVelocity"),
+            joint_age_s=fb.age(t),
+            f=tuple(f),
+            f_age_s=tuple(ages),
+            driver_fault=int(fb.get("DriverStatus", 0)) in DRIVER_FAULT_STATES,
+        )
+
+    def _operator(self, name: str, v: dict) -> None:
+        self.requests += 1
+        if name == "EStop":
+            if v.get("EStopActive"):
+                self.handle(Request("estop"))
+        elif name == "OperatorCommand":
+            self.op_counter_echo = int(v["AliveCounter"])
+            kind = REQUESTS.get(int(v["Request"]))
+            if kind is not None:
+                self.handle(Request(kind, value=float(v["Setpoint"])))
+        elif name == "GainConfigKf":
+            self._staged_kf = (float(v["Kf1"]), float(v["Kf2"]))
+        elif name == "GainConfig":
+            n = len(self.channels)
+            kf = ((float(v["Kf0"]),) + self._staged_kf)[:n] if n else ()
+            self.handle(Request("gains", kp=float(v["Kp"]), kv=float(v["Kv"]), kf=kf))
+
+    # ---- write ---------------------------------------------------------------------------
+    def write(self, t: float, period: float, cmd: Command) -> None:
+        self.port.send("TorqueCommand", {"TorqueCmd": cmd.torque_nm, "DriveEnable": int(cmd.state is State.RUNNING)}, t)
+        due = self.schedule.due_now(t)
+        if due:
+            st = self.status()
+            for name in due:
+                values = status_values(name, st)
+                if name == "FwTelemetry":
+                    values["OpCounterEcho"] = self.op_counter_echo
+                self.port.send(name, values, t)
+
+
+def _finite(x: float) -> float:
+    return x if math.isfinite(x) else 0.0
+
+
+def status_values(name: str, st: Status) -> dict[str, float]:
+    if name == "FwStatus":
+        return {"FwState": int(st.state), "FaultFlags": int(st.faults), "ConfigResult": int(st.last_result),
+                "ActiveChannels": st.active_channels, "OverrunCount": min(st.overruns, 255), "HubAngleFw": _finite(st.theta_rad)}
+    if name == "FwTelemetry":
+        return {"TorqueFw": st.tau_nm, "LyapunovCtrl": _finite(st.v_ctrl), "DtMargin": _finite(st.dt_margin)}
+    acc = list(st.integrals[:3]) + [0.0] * (3 - min(3, len(st.integrals)))
+    return {f"Accum{i}": _finite(a) for i, a in enumerate(acc)}

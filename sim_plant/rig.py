@@ -1,0 +1,195 @@
+"""The virtual rig: one CAN node per device, each publishing on its DBC cycle time.
+
+- HubDriver: applies TorqueCommand within its own torque limit; a command watchdog removes
+  torque when commands stop (latched until a DriveEnable = 0 command); E-stop disables it.
+- StrainAmp: gauges at locations on the beam, each at distance c from the neutral axis:
+  strain = c * y''(x) (in microstrain), plus bias and noise, quantised to the ADC step, delayed.
+- TipAccelerometer: x theta'' + y''(L) at the tip, plus noise, clipped to its range, delayed.
+
+`advance_to(t)` is the rig's whole cycle: take the commands that arrived, step the exact ZOH
+plant to t with the torque the driver holds, publish the frames that are due."""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from hal.bus import Port, Schedule
+
+from .direct import ZohPlant
+from .model import PlantModel
+
+RIG_TX = ["MotorFeedback", "StrainSample", "TipAccel"]
+DRIVER_STATUS = {"DISABLED": 0, "ENABLED": 1, "WATCHDOG_TRIPPED": 2, "FAULT": 3}  # DBC VAL_ DriverStatus
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    torque_limit_nm: float = 10.0
+    watchdog_s: float = 0.02
+    velocity_noise_rad_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class GaugeConfig:
+    location_m: float = 0.0
+    neutral_axis_m: float = 0.001
+    adc_step_ustrain: float = 0.1
+    noise_ustrain: float = 0.0
+    bias_ustrain: float = 0.0
+    latency_samples: int = 0
+
+
+@dataclass(frozen=True)
+class AccelConfig:
+    range_m_s2: float = 50.0
+    noise_m_s2: float = 0.0
+    latency_samples: int = 0
+
+
+class HubDriver:
+    def __init__(self, cfg: DriverConfig):
+        self.cfg = cfg
+        self.enabled = False
+        self.tripped = False
+        self.estopped = False
+        self.tau_cmd = 0.0
+        self.last_cmd_t = -np.inf
+
+    def on_frame(self, name: str, v: dict, t: float) -> None:
+        if name == "EStop" and v.get("EStopActive"):
+            self.estopped = True
+        elif name == "TorqueCommand":
+            enable = bool(v["DriveEnable"])
+            if not enable:
+                self.tripped = self.estopped = False  # a disable command clears the latches
+            self.enabled = enable
+            self.tau_cmd = float(v["TorqueCmd"])
+            self.last_cmd_t = t
+
+    def torque(self, t: float) -> float:
+        if self.enabled and not self.tripped and t - self.last_cmd_t > self.cfg.watchdog_s:
+            self.tripped = True
+        if not self.enabled or self.tripped or self.estopped:
+            return 0.0
+        lim = self.cfg.torque_limit_nm
+        return min(max(self.tau_cmd, -lim), lim)
+
+    @property
+    def status(self) -> int:
+        if self.estopped:
+            return DRIVER_STATUS["FAULT"]
+        if self.tripped:
+            return DRIVER_STATUS["WATCHDOG_TRIPPED"]
+        return DRIVER_STATUS["ENABLED" if self.enabled else "DISABLED"]
+
+
+class Delay:
+    """A sensor's latency in samples."""
+
+    def __init__(self, n: int):
+        self.buf: deque = deque(maxlen=n + 1)
+
+    def __call__(self, v):
+        self.buf.append(v)
+        return self.buf[0]
+
+
+class CanRig:
+    def __init__(self, port: Port, model: PlantModel, dt: float, driver: DriverConfig = DriverConfig(),
+                 gauges: tuple[GaugeConfig, ...] = (GaugeConfig(),), accel: AccelConfig = AccelConfig(), seed: int = 0):
+        self.port = port
+        self.model = model
+        self.plant = ZohPlant(model)
+        self.dt = dt
+        self.driver = HubDriver(driver)
+        self.gauges = gauges
+        self.gauge_maps = [model.output("strain", g.location_m) for g in gauges]
+        self.accel_cfg = accel
+        self.accel_map = model.output("acceleration", model.params.length_m)
+        self.rng = np.random.default_rng(seed)
+        self.strain_delay = Delay(max((g.latency_samples for g in gauges), default=0))
+        self.accel_delay = Delay(accel.latency_samples)
+        self.schedule = Schedule(port.codec, RIG_TX)
+        self.k = 0
+        self.t_rec: list[float] = []
+        self.X_rec: list[np.ndarray] = []
+        self.tau_rec: list[float] = []
+        lo, hi = port.codec.signal_range("StrainSample", "Strain0")
+        self._strain_range = (lo, hi)
+
+    @property
+    def t(self) -> float:
+        return self.k * self.dt
+
+    def advance_to(self, t: float) -> None:
+        """The rig's cycle: commands in, plant to t, due frames out."""
+        self.take_frames()
+        self.step_to(t)
+        self.publish()
+
+    def take_frames(self) -> int:
+        """Apply every pending command frame; returns how many torque commands came."""
+        n = 0
+        for name, v in self.port.poll(self.t):
+            self.driver.on_frame(name, v, self.t)
+            n += name == "TorqueCommand"
+        return n
+
+    def step_to(self, t: float) -> None:
+        while self.t + 0.5 * self.dt <= t:
+            tau = self.driver.torque(self.t)
+            self.t_rec.append(self.t)
+            self.X_rec.append(self.plant.x.copy())
+            self.tau_rec.append(tau)
+            self.plant.step(tau, self.dt)
+            self.k += 1
+
+    def publish(self, force: bool = False) -> None:
+        """Send the frames due at the rig's time (all of them with force: one per lockstep step)."""
+        names = RIG_TX if force else self.schedule.due_now(self.t)
+        for name in names:
+            self.port.send(name, self.sample(name), self.t)
+
+    # ---- sensors ---------------------------------------------------------------------------
+    def sample(self, name: str) -> dict[str, float]:
+        p = self.plant
+        if name == "MotorFeedback":
+            noise = self.driver.cfg.velocity_noise_rad_s
+            vel = p.thetadot + (self.rng.normal(0.0, noise) if noise else 0.0)
+            return {"EncoderAngle": p.theta, "HubVelocity": vel, "DriverStatus": self.driver.status}
+        if name == "StrainSample":
+            return self._strain()
+        return self._accel()
+
+    def _strain(self) -> dict[str, float]:
+        lo, hi = self._strain_range
+        vals, over = [], False
+        for g, m in zip(self.gauges, self.gauge_maps):
+            eps = g.neutral_axis_m * m(self.plant.x, self.plant.tau) * 1e6 + g.bias_ustrain
+            if g.noise_ustrain:
+                eps += self.rng.normal(0.0, g.noise_ustrain)
+            eps = round(eps / g.adc_step_ustrain) * g.adc_step_ustrain
+            over |= not lo <= eps <= hi
+            vals.append(eps)
+        vals = self.strain_delay(tuple(vals))
+        out = {f"Strain{i}": v for i, v in enumerate(vals)}
+        out["AmpStatus"] = 1 if over else 0
+        return out
+
+    def _accel(self) -> dict[str, float]:
+        c = self.accel_cfg
+        a = self.accel_map(self.plant.x, self.plant.tau)
+        if c.noise_m_s2:
+            a += self.rng.normal(0.0, c.noise_m_s2)
+        over = abs(a) > c.range_m_s2
+        a = self.accel_delay(float(np.clip(a, -c.range_m_s2, c.range_m_s2)))
+        return {"TipAcceleration": a, "AccelStatus": 1 if over else 0}
+
+    def trajectory_arrays(self):
+        """(t, X, tau) at the rig's steps, plus the current state one step later."""
+        t = np.array(self.t_rec + [self.t])
+        X = np.array(self.X_rec + [self.plant.x.copy()])
+        tau = np.array(self.tau_rec + [self.tau_rec[-1] if self.tau_rec else 0.0])
+        return t, X, tau
