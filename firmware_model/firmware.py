@@ -122,7 +122,7 @@ class Firmware:
     def reset(self) -> CommandResult:
         if self.state not in (State.FAULT, State.ESTOP):
             return self._answer(CommandResult.REJECTED_STATE)
-        if self.active_causes & LATCHING:
+        if self.faults & self.active_causes & LATCHING:  # a latched fault whose cause is still there
             return self._answer(CommandResult.REJECTED_CAUSE_PRESENT)
         self.faults = Fault.NONE
         return self._event(Event.RESET)

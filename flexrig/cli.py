@@ -247,8 +247,7 @@ def cmd_ctl(a) -> int:
     op = Operator(bus)
     try:
         if a.action == "estop":
-            op.estop()
-            latest = op.status(a.timeout)
+            latest = op.estop(a.timeout)
         elif a.action == "status":
             latest = op.status(a.timeout)
         else:
@@ -328,6 +327,10 @@ def build_parser() -> Parser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import logging
+
+    # python-can reports optional-backend import problems as warnings; our own error line says it.
+    logging.getLogger("can").setLevel(logging.ERROR)
     parser = build_parser()
     a = parser.parse_args(argv)
     try:

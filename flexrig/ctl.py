@@ -48,10 +48,17 @@ class Operator:
         # The FwStatus of the same batch (sent just before this FwTelemetry) carries the answer.
         return self.status(timeout_s)
 
-    def estop(self) -> None:
-        """Three frames with successive counters: at least two pass a receiver's repeat check."""
+    def estop(self, timeout_s: float = 2.0) -> dict[str, dict]:
+        """Three frames with successive counters (at least two pass a receiver's repeat check),
+        then wait until the firmware reports ESTOP."""
         for _ in range(3):
             self.port.send("EStop", {"EStopActive": 1})
+        estop = next(k for k, v in self.codec.db.get_message_by_name("FwStatus").get_signal_by_name("FwState").choices.items() if str(v) == "ESTOP")
+        try:
+            self._pump(lambda n, v: n == "FwStatus" and int(v["FwState"]) == estop, timeout_s)
+        except CtlTimeout:
+            raise CtlTimeout(f"the firmware did not confirm the E-stop within {timeout_s} s") from None
+        return self.status(timeout_s)
 
     def close(self) -> None:
         self.port.close()

@@ -1,0 +1,111 @@
+"""The rig and the firmware as separate processes, through a python-can-remote server on
+127.0.0.1 (these machines have no vcan), armed by `flexrig ctl`; the hub settles at theta_f."""
+import json
+import socket
+import subprocess
+import sys
+import time
+
+import can
+import cantools
+import pytest
+
+from hal.codec import DEFAULT_DBC as DBC
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_listening(port: int, timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.1)
+    raise RuntimeError("python-can-remote server did not start")
+
+
+@pytest.fixture
+def remote_bus():
+    port = free_port()
+    server = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "rig", "-H", "127.0.0.1", "-p", str(port)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        wait_listening(port)
+        yield ["-i", "remote", "-c", f"ws://127.0.0.1:{port}/"]
+    finally:
+        server.terminate()
+        server.wait(10)
+
+
+def flexrig(*args, **kw):
+    return subprocess.Popen([sys.executable, "-m", "flexrig", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def ctl(bus, *args, timeout=3.0):
+    return subprocess.run([sys.executable, "-m", "flexrig", "ctl", *args, "--json", "--timeout", str(timeout), *bus],
+                          capture_output=True, text=True, timeout=60)
+
+
+def test_rig_and_firmware_processes_regulate_to_theta_f(remote_bus, tmp_path):
+    summary = tmp_path / "rig.json"
+    rig = flexrig("rig", *remote_bus, "--duration", "3", "--summary", str(summary), "--log", str(tmp_path / "rig.log"))
+    fw = flexrig("firmware", *remote_bus, "--duration", "3", "--log", str(tmp_path / "fw.log"))
+    try:
+        deadline = time.monotonic() + 60
+        while True:  # wait for the firmware to answer
+            st = ctl(remote_bus, "status", timeout=1.0)
+            if st.returncode == 0 or time.monotonic() > deadline:
+                break
+        assert st.returncode == 0, st.stderr
+        assert json.loads(st.stdout)["FwState"] == "IDLE"
+        armed = ctl(remote_bus, "arm")
+        assert armed.returncode == 0, armed.stderr
+        a = json.loads(armed.stdout)
+        assert a["ConfigResult"] == "ACCEPTED" and a["FwState"] in ("ARMED", "RUNNING")
+        rig_out, rig_err = rig.communicate(timeout=180)
+        fw_out, fw_err = fw.communicate(timeout=60)
+    finally:
+        for p in (rig, fw):
+            if p.poll() is None:
+                p.kill()
+    assert rig.returncode == 0, rig_err
+    assert fw.returncode == 0, fw_err
+    s = json.loads(summary.read_text())
+    assert abs(s["final_theta_rad"] - 0.5) < 0.01 and s["theta_settle_s"] < 2.0 and s["tip_overshoot_pct"] < 2.0
+    f = json.loads(fw_out)
+    assert f["final_state"] == "RUNNING" and f["frames_dropped"] == 0
+    for log in ("rig.log", "fw.log"):
+        lines = (tmp_path / log).read_text().splitlines()
+        assert len(lines) > 1000 and all(line.startswith("(") for line in lines[:50])
+    # the firmware's last frames on the bus: zero torque, drive disabled (its safe stop)
+    db = cantools.database.load_file(str(DBC))
+    cmd = db.get_message_by_name("TorqueCommand")
+    sent = [m for m in can.LogReader(str(tmp_path / "fw.log")) if m.arbitration_id == cmd.frame_id]
+    last = cmd.decode(sent[-1].data)
+    assert last["TorqueCmd"] == 0.0 and last["DriveEnable"] == 0
+
+
+def test_ctl_reports_a_rejected_request(remote_bus, tmp_path):
+    fw = flexrig("firmware", *remote_bus, "--realtime")
+    try:
+        deadline = time.monotonic() + 60
+        while ctl(remote_bus, "status", timeout=1.0).returncode != 0:
+            assert time.monotonic() < deadline
+        r = ctl(remote_bus, "setpoint", "9.0")  # outside the joint limits
+        assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_VALUE"
+        r = ctl(remote_bus, "reset")  # nothing to reset in IDLE
+        assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_STATE"
+        r = ctl(remote_bus, "estop")
+        assert r.returncode == 0 and json.loads(r.stdout)["FwState"] == "ESTOP" and "ESTOP" in json.loads(r.stdout)["Faults"]
+        r = ctl(remote_bus, "reset")
+        assert r.returncode == 0 and json.loads(r.stdout)["FwState"] == "IDLE"
+    finally:
+        fw.terminate()
+        out, err = fw.communicate(timeout=30)
+    assert fw.returncode == 0, err  # SIGTERM is a clean, safe stop
+    assert json.loads(out)["final_state"] == "IDLE"
