@@ -182,7 +182,8 @@ class Firmware:
     def note_overruns(self, consecutive: int) -> None:
         """Called by the loop owner on every overrun; K consecutive overruns latch OVERRUN."""
         self.overruns += 1
-        if consecutive >= self.config.overrun_fault_count:
+        live = self.state in (State.ARMED, State.RUNNING)  # with no torque out, overruns are only counted
+        if live and consecutive >= self.config.overrun_fault_count:
             self._fault(Fault.OVERRUN)
 
     # ---- the tick --------------------------------------------------------------------------

@@ -92,7 +92,7 @@ def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: 
             with open(telemetry, "w", newline="") as fh:
                 write_csv(fh, fw.records, loop.stats.timing_rows(), len(fw.gains.channels))
     return {"final_state": fw.state.name, "faults": int(fw.faults), "ticks": loop.stats.ticks, "overruns": loop.stats.overruns,
-            "theta_rad": fw.status().theta_rad, **frame_counts({"firmware": port})}
+            "theta_rad": th if math.isfinite(th := fw.status().theta_rad) else None, **frame_counts({"firmware": port})}
 
 
 def safe_stop(port: Port, t: float | None) -> None:
