@@ -7,7 +7,7 @@ import math
 import sys
 from pathlib import Path
 
-from firmware_model import Channel, ConfigError, FirmwareConfig, Gains, Limits
+from firmware_model import Channel, ConfigError, Gains
 from hal.bus import BusError, add_bus_arguments, open_bus
 from sim_plant import BeamParams, ParameterError
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from firmware_model import Firmware, Loop, RealTimeClock, SimulatedClock, State
+from firmware_model import Loop, RealTimeClock, SimulatedClock, State
 from hal.bus import Port, open_logger
 from hal.codec import Codec
 from hal.firmware_io import FirmwareBus

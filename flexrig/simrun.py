@@ -3,7 +3,6 @@ the two sides as separate processes (`flexrig rig`, `flexrig firmware`)."""
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 import uuid
@@ -14,7 +13,7 @@ from typing import Callable
 import can
 import numpy as np
 
-from firmware_model import Firmware, Loop, RealTimeClock, SimulatedClock, State
+from firmware_model import Firmware, Loop, SimulatedClock
 from hal.bus import Port, open_logger
 from hal.codec import Codec
 from hal.firmware_io import FirmwareBus

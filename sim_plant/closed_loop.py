@@ -1,13 +1,16 @@
 """The continuous-time closed loop of controller (10) on a truncated plant, through scipy's
 solve_ivp: the reference the sampled firmware is compared with, and the paper's study.
 
-Augmented state z = [x, I_1..I_N, W]:  x' = A x + B tau,  I_i' = thetadot f_i,  W' = tau thetadot
-(W is the work of the motor, so E(t) - E(0) = W(t) checks identity (13)/(17)).
+Augmented state z = [x, I_1..I_N, W, D]:  x' = A x + B tau,  I_i' = thetadot f_i,  W' = tau thetadot,
+D' = kv thetadot^2.  W is the work of the motor, so E(t) - E(0) = W(t) checks identity (13)/(17);
+D is the dissipation of Theorem 1, so V(t) - V(0) = -D(t).  Both are integrated with the state,
+to the integrator's tolerance.
 An acceleration channel has a direct feedthrough f = C x + d tau, so the loop is algebraic;
 it is solved exactly: tau = (tau_0 - sum kf I C x) / (1 + sum kf I d).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
@@ -30,10 +33,17 @@ def simulate_continuous(
     atol: float = 1e-10,
     method: str = "RK45",
     torque: Callable[[float], float] | None = None,
-) -> tuple[Trajectory, np.ndarray]:
+    sensor: Callable[[float, np.ndarray], np.ndarray] | None = None,
+    velocity: Callable[[float, float], float] | None = None,
+    max_step: float = np.inf,
+) -> tuple[Trajectory, "Quadratures"]:
     """Integrate the closed loop (or, with `torque`, the open loop under tau(t)).
 
-    Returns the trajectory on a grid of dt_out and the motor work W(t) on the same grid."""
+    `sensor(t, f)` corrupts the measurements (noise, quantization); the controller uses the same
+    corrupted sample in its multiplier and its integrand, as Remark 4 requires.  `velocity(t, v)`
+    corrupts the controller's velocity (kv term and integrand) - the case that breaks Theorem 1.
+
+    Returns the trajectory on a grid of dt_out and the quadratures W(t), D(t) on the same grid."""
     n = model.n_dof
     A, B = model.A, model.B
     maps = [model.output(kind, x) for kind, x, _ in channels]
@@ -42,31 +52,45 @@ def simulate_continuous(
     kf = np.array([k for *_, k in channels], dtype=float)
     N = len(channels)
 
-    def law(x, I):
-        tau0 = -kp * (x[0] - theta_f) - kv * x[n]
+    def law(t, x, I):
+        v = x[n] if velocity is None else velocity(t, x[n])
+        tau0 = -kp * (x[0] - theta_f) - kv * v
         g = kf * I
-        return (tau0 - g @ (C @ x)) / (1.0 + g @ d)
+        if sensor is None:
+            return (tau0 - g @ (C @ x)) / (1.0 + g @ d), v
+        if np.any(d != 0):
+            raise ValueError("a sensor model with an acceleration channel makes the loop implicit")
+        return tau0 - g @ sensor(t, C @ x), v
 
     def rhs(t, z):
         x, I = z[: 2 * n], z[2 * n : 2 * n + N]
-        tau = law(x, I) if torque is None else torque(t)
+        if torque is None:
+            tau, v = law(t, x, I)
+        else:
+            tau, v = torque(t), x[n]
         f = C @ x + d * tau
-        return np.concatenate([A @ x + B * tau, x[n] * f, [tau * x[n]]])
+        if sensor is not None:
+            f = sensor(t, f)
+        return np.concatenate([A @ x + B * tau, v * f, [tau * x[n], kv * x[n] * x[n]]])
 
-    z0 = np.zeros(2 * n + N + 1)
+    z0 = np.zeros(2 * n + N + 2)
     if x0 is not None:
         z0[: 2 * n] = x0
     t_eval = np.linspace(0.0, duration, int(round(duration / dt_out)) + 1)
-    sol = solve_ivp(rhs, (0.0, duration), z0, method=method, t_eval=t_eval, rtol=rtol, atol=atol)
+    sol = solve_ivp(rhs, (0.0, duration), z0, method=method, t_eval=t_eval, rtol=rtol, atol=atol, max_step=max_step)
     if not sol.success:
         raise RuntimeError(f"closed-loop integration failed: {sol.message}")
     Z = sol.y.T
-    X, I, W = Z[:, : 2 * n], Z[:, 2 * n : 2 * n + N], Z[:, -1]
+    X, I, W, D = Z[:, : 2 * n], Z[:, 2 * n : 2 * n + N], Z[:, -2], Z[:, -1]
     if torque is not None:
         tau = np.array([torque(t) for t in sol.t])
     else:
-        tau0 = -kp * (X[:, 0] - theta_f) - kv * X[:, n]
-        g = I * kf
-        tau = (tau0 - np.einsum("ti,ti->t", g, X @ C.T)) / (1.0 + g @ d)
+        tau = np.array([law(t, x, i)[0] for t, x, i in zip(sol.t, X, I)])
     tr = Trajectory(model=model, t=sol.t, X=X, tau=tau, integrals=I, kp=kp, kf=tuple(kf), theta_f=theta_f)
-    return tr, W
+    return tr, Quadratures(W, D)
+
+
+@dataclass(frozen=True, eq=False)
+class Quadratures:
+    work: np.ndarray  # integral of tau thetadot dt, J
+    dissipation: np.ndarray  # integral of kv thetadot^2 dt, J

@@ -17,6 +17,7 @@ from .model import OutputMap, PlantModel
 from .trajectory import Trajectory
 
 SensorModel = Callable[[float, float, tuple[float, ...]], tuple[float, float, tuple[float, ...]]]
+ActuatorModel = Callable[[float], float]
 
 
 class ZohPlant:
@@ -48,10 +49,12 @@ class ZohPlant:
 class DirectRig:
     """Hardware role for Loop: ideal (or modelled) sensors on a ZohPlant; records the true state."""
 
-    def __init__(self, plant: ZohPlant, outputs: Sequence[OutputMap], sensor: SensorModel | None = None):
+    def __init__(self, plant: ZohPlant, outputs: Sequence[OutputMap], sensor: SensorModel | None = None,
+                 actuator: ActuatorModel | None = None):
         self.plant = plant
         self.outputs = list(outputs)
         self.sensor = sensor
+        self.actuator = actuator
         self.t: list[float] = []
         self.X: list[np.ndarray] = []
         self.tau: list[float] = []
@@ -65,10 +68,11 @@ class DirectRig:
         return Inputs(theta, thetadot, 0.0, f, (0.0,) * len(f))
 
     def write(self, t: float, period: float, command: Command) -> None:
+        tau = command.torque_nm if self.actuator is None else self.actuator(command.torque_nm)
         self.t.append(t)
         self.X.append(self.plant.x.copy())
-        self.tau.append(command.torque_nm)
-        self.plant.step(command.torque_nm, period)
+        self.tau.append(tau)
+        self.plant.step(tau, period)
 
 
 @dataclass
@@ -84,12 +88,13 @@ def channel_outputs(model: PlantModel, config: FirmwareConfig) -> list[OutputMap
 
 
 def run_direct(model: PlantModel, config: FirmwareConfig, duration_s: float, sensor: SensorModel | None = None,
-               x0: np.ndarray | None = None, progress: Callable[[int], None] | None = None) -> DirectRun:
+               x0: np.ndarray | None = None, progress: Callable[[int], None] | None = None,
+               actuator: ActuatorModel | None = None) -> DirectRun:
     """Boot, arm and run the firmware against the ZOH plant for duration_s of simulated time."""
     fw = Firmware(config)
     fw.boot()
     fw.arm()
-    rig = DirectRig(ZohPlant(model, x0), channel_outputs(model, config), sensor)
+    rig = DirectRig(ZohPlant(model, x0), channel_outputs(model, config), sensor, actuator)
     loop = Loop(fw, rig, SimulatedClock(), config.rate_hz)
     ticks = int(round(duration_s * config.rate_hz))
     loop.run(ticks=ticks, progress=progress)

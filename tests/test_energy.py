@@ -27,8 +27,8 @@ def test_free_motion_conserves_energy(model):
 def test_energy_change_equals_motor_work_under_any_torque(model):
     m = build_model(BeamParams(), model, modes=4, elements=4)
     torque = lambda t: 0.8 * np.sin(3.0 * t) + 0.3 * np.sign(np.sin(11.0 * t))
-    tr, W = simulate_continuous(m, 1.0, 1.0, [], 0.0, duration=2.0, x0=deformed_state(m, 2), torque=torque, rtol=1e-10, atol=1e-13, method="DOP853")
-    E = m.energy(tr.X)
+    tr, q = simulate_continuous(m, 1.0, 1.0, [], 0.0, duration=2.0, x0=deformed_state(m, 2), torque=torque, rtol=1e-10, atol=1e-13, method="DOP853")
+    E, W = m.energy(tr.X), q.work
     assert np.max(np.abs(W)) > 0.1 * E[0]  # the torque did real work
     assert np.max(np.abs(E - E[0] - W)) < 1e-7 * (E[0] + np.max(np.abs(W)))
 

@@ -7,6 +7,7 @@ from firmware_model import Channel, FirmwareConfig, Gains
 from sim_plant import BeamParams, build_model
 from sim_plant.closed_loop import simulate_continuous
 from sim_plant.direct import run_direct
+from sim_plant.invariants import discrete_identity
 from sim_plant.trajectory import max_increase
 
 MODEL = build_model(BeamParams(), "amm", 4)
@@ -23,17 +24,8 @@ def noisy_quantized_strain(seed, sigma=0.05, step=0.01):
 
 def identity_residual(run):
     """V[k+1] - V[k] minus the right side of the exact identity (law.py docstring)."""
-    tr, fw = run.trajectory, run.firmware
-    g = fw.gains
-    V = tr.lyapunov[:-1]
-    rec = fw.records
-    f = np.array([r.f for r in rec])
-    v = np.array([r.thetadot_rad_s for r in rec])
-    raw = np.array([r.tau_raw_nm for r in rec])
-    tau = np.array([r.tau_nm for r in rec])
-    dth = np.diff(tr.theta)[: len(rec)]
-    rhs = -g.kv_nms_per_rad * v * dth + 0.5 * (g.kp_nm_per_rad + (f**2) @ np.array(g.kf)) * dth**2 + (tau - raw) * dth
-    return np.diff(V) - rhs[:-1], V
+    dV, rhs = discrete_identity(run)
+    return dV - rhs, run.trajectory.lyapunov
 
 
 @pytest.mark.parametrize("seed", [0, 1])
