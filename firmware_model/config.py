@@ -41,6 +41,7 @@ class Channel:
     kind: str = "strain"
     location_m: float = 0.0
     kf: float = 500.0
+    range_f: float = math.inf  # |f| beyond this is out of range: the channel goes out of service
 
     def __post_init__(self) -> None:
         if self.kind not in CHANNEL_KINDS:
@@ -50,6 +51,8 @@ class Channel:
             raise ConfigError(f"channel location_m must be >= 0 m, got {self.location_m!r}")
         if _finite("kf", self.kf, "N m/(rad f^2)") < 0:
             raise ConfigError(f"kf must be >= 0, got {self.kf!r}")
+        if isinstance(self.range_f, bool) or not isinstance(self.range_f, (int, float)) or not self.range_f > 0:
+            raise ConfigError(f"channel range_f must be > 0 (inf for none), got {self.range_f!r}")
 
 
 @dataclass(frozen=True)
@@ -105,10 +108,14 @@ class FirmwareConfig:
     accumulation: str = "increment"  # see law.py: increment (exact identity) or rectangular
     max_input_age_s: float = 0.01  # an input older than this is stale
     overrun_fault_count: int = 10  # this many consecutive overruns latch OVERRUN
+    channel_fade_s: float = 0.05  # a lost channel's last term fades to zero over this time
+    channel_recover_s: float = 0.2  # a lost channel returns after being healthy this long
 
     def __post_init__(self) -> None:
         _positive("rate_hz", self.rate_hz, "Hz")
         _positive("max_input_age_s", self.max_input_age_s, "s")
+        _positive("channel_fade_s", self.channel_fade_s, "s")
+        _positive("channel_recover_s", self.channel_recover_s, "s")
         if self.accumulation not in ACCUMULATIONS:
             raise ConfigError(f"accumulation must be one of {', '.join(ACCUMULATIONS)}, got {self.accumulation!r}")
         if isinstance(self.overrun_fault_count, bool) or not isinstance(self.overrun_fault_count, int) or self.overrun_fault_count < 1:

@@ -26,6 +26,8 @@ class Inputs:
     f: tuple[float, ...] = ()
     f_age_s: tuple[float, ...] = ()
     driver_fault: bool = False  # the motor driver reports a fault or a tripped watchdog
+    f_valid: tuple[bool, ...] = ()  # each channel's device reports its sample good (empty: all good)
+    bus_fault: bool = False  # the bus has failed to carry the command (hal's retry policy exhausted)
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,8 +87,14 @@ class Firmware:
         self.last_result = CommandResult.ACCEPTED
         self.last_output: LawOutput | None = None
         self.records: list[TickRecord] = []
-        self.record = True
+        self.record = True  # keep every record in memory (studies); a long-running process streams instead
+        self.last_record: TickRecord | None = None
         self.overruns = 0
+        n = len(self.gains.channels)
+        self.ch_active = [True] * n  # channels in service
+        self._ch_dropped_at = [0.0] * n
+        self._ch_healthy_since: list[float | None] = [None] * n
+        self.channel_flags = Fault.NONE  # CHANNEL_FLAGS now (not latched)
         self._last_theta = math.nan
         self._last_tau = 0.0
 
@@ -168,7 +176,7 @@ class Firmware:
         out = self.last_output
         return Status(
             state=self.state,
-            faults=self.faults,
+            faults=self.faults | self.channel_flags,
             last_result=self.last_result,
             theta_rad=self._last_theta,
             tau_nm=self._last_tau,
@@ -176,7 +184,7 @@ class Firmware:
             v_ctrl=out.v_ctrl if out and out.valid else 0.0,
             dt_margin=out.dt_margin if out and out.valid else 0.0,
             overruns=self.overruns,
-            active_channels=sum(1 << i for i, c in enumerate(self.gains.channels) if c.kf > 0),
+            active_channels=sum(1 << i for i, c in enumerate(self.gains.channels) if c.kf > 0 and self.ch_active[i]),
         )
 
     def note_overruns(self, consecutive: int) -> None:
@@ -187,10 +195,12 @@ class Firmware:
             self._fault(Fault.OVERRUN)
 
     # ---- the tick --------------------------------------------------------------------------
-    def _check(self, inp: Inputs | None) -> Fault:
+    def _check(self, inp: Inputs | None) -> tuple[Fault, list[Fault]]:
+        """Latching causes of the joint side, and each channel's problem (NONE: healthy)."""
         cfg = self.config
+        chans = self.gains.channels
         if inp is None:
-            return Fault.ENCODER_STALE | (Fault.CHANNEL_STALE if self.gains.channels else Fault.NONE)
+            return Fault.ENCODER_STALE, [Fault.CHANNEL_STALE] * len(chans)
         causes = Fault.NONE
         if not (math.isfinite(inp.theta_rad) and math.isfinite(inp.thetadot_rad_s)):
             causes |= Fault.ENCODER_INVALID
@@ -198,14 +208,45 @@ class Firmware:
             causes |= Fault.ENCODER_STALE
         if inp.driver_fault:
             causes |= Fault.DRIVER_FAULT
-        if len(inp.f) != len(self.gains.channels) or len(inp.f_age_s) != len(inp.f):
-            causes |= Fault.CHANNEL_INVALID
-        else:
-            if not all(math.isfinite(v) for v in inp.f):
-                causes |= Fault.CHANNEL_INVALID
-            if not all(a <= cfg.max_input_age_s for a in inp.f_age_s):
-                causes |= Fault.CHANNEL_STALE
-        return causes
+        if inp.bus_fault:
+            causes |= Fault.BUS_ERROR
+        if len(inp.f) != len(chans) or len(inp.f_age_s) != len(chans) or (inp.f_valid and len(inp.f_valid) != len(chans)):
+            return causes, [Fault.CHANNEL_INVALID] * len(chans)
+        problems = []
+        for i, c in enumerate(chans):
+            v = inp.f[i]
+            p = Fault.NONE
+            if not inp.f_age_s[i] <= cfg.max_input_age_s:
+                p |= Fault.CHANNEL_STALE
+            if not (math.isfinite(v) and abs(v) <= c.range_f) or (inp.f_valid and not inp.f_valid[i]):
+                p |= Fault.CHANNEL_INVALID
+            problems.append(p)
+        return causes, problems
+
+    def _channel_health(self, t: float, problems: list[Fault]) -> tuple[float, ...]:
+        """Take failing channels out of service and return healthy ones after channel_recover_s;
+        returns each channel's fade factor (1 in service, falling to 0 over channel_fade_s)."""
+        cfg = self.config
+        flags = Fault.NONE
+        fade = []
+        for i, p in enumerate(problems):
+            flags |= p
+            if p:
+                if self.ch_active[i]:
+                    self.ch_active[i] = False
+                    self._ch_dropped_at[i] = t
+                self._ch_healthy_since[i] = None
+            elif not self.ch_active[i]:
+                since = self._ch_healthy_since[i]
+                if since is None:
+                    self._ch_healthy_since[i] = since = t
+                if t - since >= cfg.channel_recover_s - 1e-12:
+                    self.ch_active[i] = True
+            fade.append(1.0 if self.ch_active[i] else max(0.0, 1.0 - (t - self._ch_dropped_at[i]) / cfg.channel_fade_s))
+        if any(not a and c.kf > 0 for a, c in zip(self.ch_active, self.gains.channels)):
+            flags |= Fault.DEGRADED
+        self.channel_flags = flags
+        return tuple(fade)
 
     def _fault(self, flags: Fault) -> None:
         self.faults |= flags
@@ -216,8 +257,9 @@ class Firmware:
 
     def update(self, t: float, period: float, inp: Inputs | None) -> Command:
         """checks -> estimates/state -> control -> output.  Never raises on bad input."""
-        causes = self._check(inp)
+        causes, problems = self._check(inp)
         self.active_causes = causes
+        fade = self._channel_health(t, problems)
         self.boot()
         live = self.state in (State.ARMED, State.RUNNING)
         if causes & LATCHING and live:
@@ -227,9 +269,12 @@ class Firmware:
         out = None
         tau = 0.0
         if self.state is State.RUNNING:
-            meas = Measurement(inp.theta_rad, inp.thetadot_rad_s, inp.f)
+            n = len(self.gains.channels)
+            f = inp.f if len(inp.f) == n else (math.nan,) * n  # wrong shape: every channel is out of service
+            meas = Measurement(inp.theta_rad, inp.thetadot_rad_s, f)
             self.law_state, out = control_step(
-                self.law_state, meas, self.theta_f, self.gains, self.config.limits.torque_limit_nm, period, self.config.accumulation
+                self.law_state, meas, self.theta_f, self.gains, self.config.limits.torque_limit_nm, period, self.config.accumulation,
+                tuple(self.ch_active), fade,
             )
             if out.valid:
                 tau = out.tau_nm
@@ -239,18 +284,16 @@ class Firmware:
         self._last_tau = tau
         if inp is not None:
             self._last_theta = inp.theta_rad
-        if self.record:
-            self._record(t, inp, out, tau)
-        return Command(tau, self.state, self.faults)
+        self._record(t, inp, out, tau)
+        return Command(tau, self.state, self.faults | self.channel_flags)
 
     def _record(self, t: float, inp: Inputs | None, out: LawOutput | None, tau: float) -> None:
         nan = math.nan
         n = len(self.gains.channels)
-        self.records.append(
-            TickRecord(
+        rec = TickRecord(
                 t_s=t,
                 state=int(self.state),
-                faults=int(self.faults),
+                faults=int(self.faults | self.channel_flags),
                 theta_rad=inp.theta_rad if inp else nan,
                 thetadot_rad_s=inp.thetadot_rad_s if inp else nan,
                 f=inp.f if inp and len(inp.f) == n else (nan,) * n,
@@ -261,4 +304,6 @@ class Firmware:
                 dt_margin=out.dt_margin if out else nan,
                 setpoint_rad=self.theta_f,
             )
-        )
+        self.last_record = rec
+        if self.record:
+            self.records.append(rec)

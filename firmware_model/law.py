@@ -33,17 +33,21 @@ from .config import Gains
 
 @dataclass(frozen=True, slots=True)
 class LawState:
-    """Accumulators and the previous sample that the next increment needs."""
+    """Accumulators, the previous sample the next increment needs, and each channel's last term
+    (what fades out if the channel is taken out of service)."""
 
     integrals: tuple[float, ...]
     prev_theta: float = 0.0
     prev_thetadot: float = 0.0
     prev_f: tuple[float, ...] = ()
     primed: bool = False  # False until one sample has been taken since arming
+    active: tuple[bool, ...] = ()  # channels in service on the previous tick
+    terms: tuple[float, ...] = ()  # kf_i f_i I_i of the previous tick
 
     @classmethod
     def zero(cls, n_channels: int) -> "LawState":
-        return cls(integrals=(0.0,) * n_channels)
+        return cls(integrals=(0.0,) * n_channels, prev_f=(0.0,) * n_channels, active=(True,) * n_channels,
+                   terms=(0.0,) * n_channels)
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,8 +69,7 @@ class LawOutput:
     valid: bool  # False: a non-finite input; torque is 0 and the state is unchanged
 
 
-def _finite(m: Measurement) -> bool:
-    return math.isfinite(m.theta_rad) and math.isfinite(m.thetadot_rad_s) and all(math.isfinite(v) for v in m.f)
+_INVALID = LawOutput(0.0, 0.0, math.nan, math.nan, False, False)
 
 
 def control_step(
@@ -77,31 +80,54 @@ def control_step(
     torque_limit: float,
     dt: float,
     accumulation: str = "increment",
+    active: tuple[bool, ...] | None = None,
+    fade: tuple[float, ...] | None = None,
 ) -> tuple[LawState, LawOutput]:
-    """One tick of equation (10).  Returns the new state and the torque to apply."""
+    """One tick of equation (10).  Returns the new state and the torque to apply.
+
+    `active[i]` False takes channel i out of service: its sample is not used (it may be NaN),
+    its accumulator is frozen, and its last term is applied scaled by `fade[i]` (1 -> 0 over the
+    fade time, so the torque stays continuous).  A channel coming back into service restarts
+    from I_i = 0, so its term starts at zero: no torque jump.  With every channel active this is
+    exactly the law and the identity of the module docstring."""
     kf = gains.kf
-    if len(meas.f) != len(kf) or not _finite(meas):
-        return state, LawOutput(0.0, 0.0, math.nan, math.nan, False, False)
-    integrals = state.integrals
+    n = len(kf)
+    if active is None:
+        active = (True,) * n
+    if len(meas.f) != n or not (math.isfinite(meas.theta_rad) and math.isfinite(meas.thetadot_rad_s)):
+        return state, _INVALID
+    if not all(math.isfinite(v) for v, a in zip(meas.f, active) if a):
+        return state, _INVALID
+    was = state.active or (True,) * n
+    prev_f = state.prev_f or (0.0,) * n
     if state.primed:
-        if accumulation == "increment":
-            step = meas.theta_rad - state.prev_theta
-        else:
-            step = state.prev_thetadot * dt
-        integrals = tuple(i + fp * step for i, fp in zip(integrals, state.prev_f))
+        step = meas.theta_rad - state.prev_theta if accumulation == "increment" else state.prev_thetadot * dt
+    else:
+        step = 0.0
     e = meas.theta_rad - theta_f
-    strain_term = 0.0
-    v_int = 0.0
-    curv = 0.0
-    for k, f, i in zip(kf, meas.f, integrals):
-        strain_term += k * f * i
-        v_int += k * i * i
-        curv += k * f * f
-    tau_raw = -gains.kp_nm_per_rad * e - gains.kv_nms_per_rad * meas.thetadot_rad_s - strain_term
-    if not math.isfinite(tau_raw):  # e.g. an accumulator driven to overflow: refuse, never output it
-        return state, LawOutput(0.0, 0.0, math.nan, math.nan, False, False)
-    tau = min(max(tau_raw, -torque_limit), torque_limit)
     kp = gains.kp_nm_per_rad
+    strain_term = v_int = curv = 0.0
+    integrals, terms, f_used = [], [], []
+    old_terms = state.terms or (0.0,) * n
+    for i in range(n):
+        k, I = kf[i], state.integrals[i]
+        if active[i]:
+            I = I + prev_f[i] * step if was[i] else 0.0  # back in service: restart from I = 0
+            f = meas.f[i]
+            term = k * f * I
+            curv += k * f * f
+            strain_term += term
+        else:
+            f, term = 0.0, old_terms[i]  # frozen at its last value while out of service
+            strain_term += term * (fade[i] if fade else 0.0)
+        v_int += k * I * I
+        integrals.append(I)
+        terms.append(term)
+        f_used.append(f)
+    tau_raw = -kp * e - gains.kv_nms_per_rad * meas.thetadot_rad_s - strain_term
+    if not math.isfinite(tau_raw):  # e.g. an accumulator driven to overflow: refuse, never output it
+        return state, _INVALID
+    tau = min(max(tau_raw, -torque_limit), torque_limit)
     out = LawOutput(
         tau_raw_nm=tau_raw,
         tau_nm=tau,
@@ -110,5 +136,5 @@ def control_step(
         saturated=tau != tau_raw,
         valid=True,
     )
-    new_state = LawState(integrals, meas.theta_rad, meas.thetadot_rad_s, meas.f, True)
+    new_state = LawState(tuple(integrals), meas.theta_rad, meas.thetadot_rad_s, tuple(f_used), True, tuple(active), tuple(terms))
     return new_state, out

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
@@ -68,26 +69,37 @@ class RealTimeClock:
 
 @dataclass
 class LoopStats:
+    """Counts, and per-tick timing of the last `keep` ticks (bounded, for long real-time runs)."""
+
+    keep: int | None = None
     ticks: int = 0
     overruns: int = 0
     consecutive_overruns: int = 0
-    compute_s: list[float] = field(default_factory=list)
-    period_err_s: list[float] = field(default_factory=list)
-    overrun_count: list[int] = field(default_factory=list)
+    compute_s: deque = field(default_factory=deque)
+    period_err_s: deque = field(default_factory=deque)
+    overrun_count: deque = field(default_factory=deque)
+
+    def __post_init__(self) -> None:
+        self.compute_s, self.period_err_s, self.overrun_count = (deque(maxlen=self.keep) for _ in range(3))
 
     def timing_rows(self):
         return zip(self.compute_s, self.period_err_s, self.overrun_count)
 
+    def last(self) -> tuple[float, float, int]:
+        return self.compute_s[-1], self.period_err_s[-1], self.overrun_count[-1]
+
 
 class Loop:
-    def __init__(self, controller: Controller, hardware: Hardware, clock, rate_hz: float):
+    def __init__(self, controller: Controller, hardware: Hardware, clock, rate_hz: float, keep: int | None = None,
+                 after_tick: Callable[[], None] | None = None):
         if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz must be a finite number > 0, got {rate_hz!r}")
         self.controller = controller
         self.hardware = hardware
         self.clock = clock
         self.period = 1.0 / rate_hz
-        self.stats = LoopStats()
+        self.stats = LoopStats(keep)
+        self.after_tick = after_tick  # e.g. stream telemetry; runs outside the measured compute time
         self._k = 0  # index of the next deadline on the grid
         self._t0 = clock.now()
         self._last_due: float | None = None
@@ -126,6 +138,8 @@ class Loop:
                 s.consecutive_overruns = 0
         s.overrun_count.append(s.overruns)
         self._k = k_next
+        if self.after_tick is not None:
+            self.after_tick()
         return cmd
 
     def run(self, ticks: int | None = None, until: Callable[[], bool] | None = None, progress: Callable[[int], None] | None = None) -> LoopStats:

@@ -10,6 +10,7 @@ from pathlib import Path
 from firmware_model import Channel, ConfigError, Gains
 from hal.bus import BusError, add_bus_arguments, open_bus
 from sim_plant import BeamParams, ParameterError
+from sim_plant.injection import KINDS, InjectionError, parse_injection
 
 from .rigfile import RigFileError
 
@@ -162,6 +163,9 @@ def cmd_sim(a) -> int:
     from .simrun import make_model
 
     rig = rig_from_args(a)
+    injections = tuple(parse_injection(f) for f in a.fault)
+    if a.direct and injections:
+        raise UsageError("--fault acts on the CAN rig's devices and frames; it cannot be combined with --direct")
     if a.direct:
         from sim_plant.direct import run_direct
         from sim_plant.trajectory import metrics
@@ -178,7 +182,7 @@ def cmd_sim(a) -> int:
     from hal.bus import open_bus
     from hal.busload import bus_load
 
-    from .simrun import frame_counts, progress_bar, run_embedded, summary, write_outputs
+    from .simrun import fault_timeline, frame_counts, progress_bar, run_embedded, summary, write_outputs
 
     out = Path(a.out) if a.out else fresh_out_dir()
     out.mkdir(parents=True, exist_ok=True)
@@ -187,9 +191,10 @@ def cmd_sim(a) -> int:
         open_bus(a).shutdown()  # fail early with one line if the bus cannot be opened
         factory = lambda: open_bus(a)  # noqa: E731
     run = run_embedded(rig, rig.run.duration_s, log_path=out / "can.log", progress=None if a.json else progress_bar(),
-                       bus_factory=factory)
+                       bus_factory=factory, injections=injections)
     summ = summary(run.trajectory, run.loop, rig.run.rate_hz, frame_counts(run.ports))
     load = bus_load(run.ports["firmware"].codec, getattr(a, "bitrate", None) or rig.bus.bitrate)
+    summ.update(faults={"injected": [i.as_dict() for i in injections], "detected": fault_timeline(run.firmware)})
     summ.update(final_state=run.firmware.state.name, bitrate=getattr(a, "bitrate", None) or rig.bus.bitrate,
                 bus_load_pct=round(load["percent"], 2), wall_s=round(run.wall_s, 3), out_dir=str(out))
     write_outputs(out, run, summ)
@@ -293,6 +298,8 @@ def build_parser() -> Parser:
     s.add_argument("--torque-limit", type=finite_float, help="N m (default 10)")
     s.add_argument("--accumulation", choices=["increment", "rectangular"])
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
+    s.add_argument("--fault", action="append", default=[], metavar="KIND@S[:D]",
+                   help="inject a fault at S seconds (for D seconds); repeatable. KIND: " + ", ".join(sorted(KINDS)))
     add_plant_options(s, overrides=True)
     add_bus_arguments(s)
     s.set_defaults(func=cmd_sim)
@@ -335,7 +342,7 @@ def main(argv: list[str] | None = None) -> int:
     a = parser.parse_args(argv)
     try:
         return a.func(a)
-    except (UsageError, ConfigError, ParameterError, RigFileError, BusError) as e:
+    except (UsageError, ConfigError, ParameterError, RigFileError, BusError, InjectionError) as e:
         print(f"flexrig {a.command}: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

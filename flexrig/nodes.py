@@ -16,7 +16,8 @@ import can
 import numpy as np
 
 from firmware_model import Loop, RealTimeClock, SimulatedClock, State
-from hal.bus import Port, open_logger
+from firmware_model.telemetry import TelemetryStream
+from hal.bus import Port, flush_logger, open_logger
 from hal.codec import Codec
 from hal.firmware_io import FirmwareBus
 from sim_plant.rig import CanRig
@@ -67,9 +68,19 @@ def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: 
     port = _port(bus, "FIRMWARE", log, realtime)
     check_torque_range(rig, port.codec)
     fw, hw = make_firmware(port, rig)
-    fw.record = telemetry is not None
+    fw.record = False  # a process may run for hours: stream telemetry, keep nothing per tick
     clock = RealTimeClock() if realtime else PacedClock(hw, pace_timeout_s)
-    loop = Loop(fw, hw, clock, rig.run.rate_hz)
+    stream = TelemetryStream(telemetry, len(fw.gains.channels)) if telemetry else None
+    flush_every = max(1, int(rig.run.rate_hz))
+    loop = Loop(fw, hw, clock, rig.run.rate_hz, keep=10_000)
+
+    def after_tick() -> None:
+        if stream is not None:
+            stream.write(fw.last_record, loop.stats.last())
+        if loop.stats.ticks % flush_every == 0:
+            flush_logger(port.logger)  # at least once a second of loop time
+
+    loop.after_tick = after_tick
     stop = Stop()
     started: list[float] = []
 
@@ -86,11 +97,8 @@ def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: 
         port.close()
         if port.logger is not None:
             port.logger.stop()
-        if telemetry:
-            from firmware_model.telemetry import write_csv
-
-            with open(telemetry, "w", newline="") as fh:
-                write_csv(fh, fw.records, loop.stats.timing_rows(), len(fw.gains.channels))
+        if stream is not None:
+            stream.close()
     return {"final_state": fw.state.name, "faults": int(fw.faults), "ticks": loop.stats.ticks, "overruns": loop.stats.overruns,
             "theta_rad": th if math.isfinite(th := fw.status().theta_rad) else None, **frame_counts({"firmware": port})}
 
@@ -105,6 +113,7 @@ def run_rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float
                     summary_path: str | None, idle_exit_s: float = 10.0) -> dict:
     port = _port(bus, "HUB_DRIVER", log, realtime)
     canrig = make_rig(port, rig)
+    flush_every = max(1, int(rig.run.rate_hz))
     stop = Stop()
     enabled_at: list[float] = []
     last_cmd_wall = time.monotonic()
@@ -130,6 +139,8 @@ def run_rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float
                 canrig.step_to(k * canrig.dt)
                 canrig.publish()
                 k += 1
+                if k % flush_every == 0:
+                    flush_logger(port.logger)
         else:
             canrig.publish(force=True)
             while not finished():
@@ -139,6 +150,8 @@ def run_rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float
                     last_cmd_wall = time.monotonic()
                     canrig.step_to(canrig.t + canrig.dt)
                     canrig.publish(force=True)
+                    if canrig.k % flush_every == 0:
+                        flush_logger(port.logger)
     finally:
         port.close()
         if port.logger is not None:

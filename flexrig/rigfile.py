@@ -62,11 +62,11 @@ class Rig:
                 if not idx:
                     raise RigFileError(f"{self.source}: firmware channel {i} reads strain at {ch.location_m} m but no strain gauge is fitted there")
                 g = self.strain_gauges[idx[0]]
-                out.append(ChannelSource("StrainSample", f"Strain{idx[0]}", 1e-6 / g.neutral_axis_m))
+                out.append(ChannelSource("StrainSample", f"Strain{idx[0]}", 1e-6 / g.neutral_axis_m, "AmpStatus"))
             elif ch.kind == "acceleration":
                 if abs(ch.location_m - L) > 1e-9:
                     raise RigFileError(f"{self.source}: firmware channel {i}: the accelerometer is at the tip ({L} m), not at {ch.location_m} m")
-                out.append(ChannelSource("TipAccel", "TipAcceleration", 1.0))
+                out.append(ChannelSource("TipAccel", "TipAcceleration", 1.0, "AccelStatus"))
             else:
                 raise RigFileError(f"{self.source}: firmware channel {i}: no device on the rig measures {ch.kind!r} (use --direct)")
         return out

@@ -47,8 +47,9 @@ def make_model(rig: Rig):
     return build_model(rig.plant, rig.model.kind, rig.model.modes, rig.model.elements)
 
 
-def make_rig(port: Port, rig: Rig) -> CanRig:
-    return CanRig(port, make_model(rig), 1.0 / rig.run.rate_hz, rig.driver, rig.strain_gauges, rig.accelerometer)
+def make_rig(port: Port, rig: Rig, injections: tuple = ()) -> CanRig:
+    return CanRig(port, make_model(rig), 1.0 / rig.run.rate_hz, rig.driver, rig.strain_gauges, rig.accelerometer,
+                  injections=injections)
 
 
 def make_firmware(port: Port, rig: Rig) -> tuple[Firmware, FirmwareBus]:
@@ -67,7 +68,7 @@ class EmbeddedRun:
 
 
 def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, progress: Callable[[float], None] | None = None,
-                 bus_factory: Callable[[], can.BusABC] | None = None) -> EmbeddedRun:
+                 bus_factory: Callable[[], can.BusABC] | None = None, injections: tuple = ()) -> EmbeddedRun:
     """Rig, firmware and operator in one process on python-can's virtual bus, in lockstep.
 
     Each tick: the clock advances the rig to t_k (it takes the torque sent at t_{k-1}, steps the
@@ -85,9 +86,18 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
         "operator": Port(buses[2], codec_op, codec_op.messages_for("OPERATOR"), logger, channel_name="can0", log_received=False),
     }
     try:
-        canrig = make_rig(ports["rig"], rig)
+        canrig = make_rig(ports["rig"], rig, injections)
         fw, hw = make_firmware(ports["firmware"], rig)
-        loop = Loop(fw, hw, LockstepClock(canrig.advance_to), rig.run.rate_hz)
+        estops = sorted(i.start_s for i in injections if i.kind == "estop")
+
+        def advance(t: float) -> None:
+            while estops and t + 1e-12 >= estops[0]:  # the operator's E-stop, as `flexrig ctl estop`
+                estops.pop(0)
+                for _ in range(3):
+                    ports["operator"].send("EStop", {"EStopActive": 1}, t)
+            canrig.advance_to(t)
+
+        loop = Loop(fw, hw, LockstepClock(advance), rig.run.rate_hz)
         fw.boot()
         ports["operator"].send("OperatorCommand", {"Request": 1, "Setpoint": 0.0}, 0.0)  # ARM, as `flexrig ctl arm` would
         ticks = int(round(duration_s * rig.run.rate_hz))
@@ -122,6 +132,22 @@ def frame_counts(ports: dict[str, Port]) -> dict:
     return {"frames_sent": sent, "frames_received": received, "frames_dropped": sum(dropped.values()),
             "frames_dropped_by_reason": dropped, "frames_lost": sum(p.rx.stats.lost for p in ports.values()),
             "send_errors": sum(p.send_errors for p in ports.values())}
+
+
+def fault_timeline(fw: Firmware) -> list[dict]:
+    """When each fault flag was first raised and, if it went away, when it cleared."""
+    from firmware_model import Fault
+
+    out = []
+    for name, flag in Fault.__members__.items():
+        if not flag:
+            continue
+        on = [r.t_s for r in fw.records if r.faults & flag]
+        if not on:
+            continue
+        after = [r.t_s for r in fw.records if r.t_s > on[-1]]
+        out.append({"flag": name, "at_s": round(on[0], 6), "cleared_s": round(on[-1] + (after[0] - on[-1]), 6) if after else None})
+    return sorted(out, key=lambda d: d["at_s"])
 
 
 def summary(tr: Trajectory, loop: Loop, rate_hz: float, extra: dict) -> dict:

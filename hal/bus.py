@@ -40,8 +40,17 @@ def open_bus(namespace: argparse.Namespace | None = None, **kwargs) -> can.BusAB
 
 def open_logger(path: str) -> can.Listener:
     """python-can's logger for the file's extension (.log is candump -L, read by cantools decode
-    and python -m can.player)."""
+    and python -m can.player).  A .log file is line-buffered, so a killed process leaves every
+    frame up to its last one, each on a whole line; binary formats are flushed by flush_logger."""
+    if str(path).endswith(".log"):
+        return can.io.CanutilsLogWriter(open(path, "w", buffering=1))
     return can.Logger(path)
+
+
+def flush_logger(logger: can.Listener | None) -> None:
+    fh = getattr(logger, "file", None)
+    if fh is not None and not fh.closed:
+        fh.flush()
 
 
 class Port:
@@ -52,7 +61,7 @@ class Port:
     (deterministic lockstep)."""
 
     def __init__(self, bus: can.BusABC, codec: Codec, accept: set[str] | None = None, logger: can.Listener | None = None,
-                 threaded: bool = False, channel_name: str | None = None, log_received: bool = True):
+                 threaded: bool = False, channel_name: str | None = None, log_received: bool = True, send_retries: int = 2):
         self.bus = bus
         self.codec = codec
         self.rx = E2EReceiver(codec, accept)
@@ -60,7 +69,9 @@ class Port:
         self.log_received = log_received
         self.channel_name = channel_name
         self.sent = 0
-        self.send_errors = 0
+        self.send_errors = 0  # failed attempts (each retry counts)
+        self.recv_errors = 0
+        self.send_retries = send_retries
         self._pending: list[can.Message] = []
         self._reader: can.BufferedReader | None = None
         self._notifier: can.Notifier | None = None
@@ -72,14 +83,22 @@ class Port:
             self._notifier = can.Notifier(bus, listeners, timeout=0.05)
 
     def send(self, name: str, values: dict[str, float], t: float | None = None) -> bool:
-        """Encode and send; a bus error is counted and reported as False, never raised."""
         fid, payload = self.codec.encode(name, values)
+        return self.send_raw(fid, payload, t)
+
+    def send_raw(self, fid: int, payload: bytes, t: float | None = None) -> bool:
+        """Send bytes as they are (already encoded, or deliberately malformed by a fault injector).  Bus errors (buffer full, bus-off, interface gone) are retried
+        `send_retries` times at once (a full buffer usually drains within a frame time), then
+        reported as False and counted; never raised.  What to do next is the caller's policy."""
         msg = can.Message(arbitration_id=fid, data=payload, is_extended_id=False, is_rx=False, timestamp=time.time() if t is None else t,
                           channel=self.channel_name)
-        try:
-            self.bus.send(msg)
-        except (can.CanError, OSError):
-            self.send_errors += 1
+        for _ in range(1 + self.send_retries):
+            try:
+                self.bus.send(msg, timeout=0.0005)
+                break
+            except (can.CanError, OSError, ValueError):
+                self.send_errors += 1
+        else:
             return False
         self.sent += 1
         if self.logger is not None:
@@ -96,7 +115,8 @@ class Port:
         while True:
             try:
                 m = self.bus.recv(0.0)
-            except (can.CanError, OSError):
+            except (can.CanError, OSError, ValueError):
+                self.recv_errors += 1
                 return
             if m is None:
                 return

@@ -19,7 +19,7 @@ DRIVER_FAULT_STATES = {2, 3}  # DriverStatus WATCHDOG_TRIPPED, FAULT (DBC value 
 
 class FirmwareBus:
     def __init__(self, port: Port, channels: list[ChannelSource], handle: Callable[[Request], CommandResult],
-                 status: Callable[[], Status]):
+                 status: Callable[[], Status], bus_fault_ticks: int = 3):
         self.port = port
         self.channels = channels
         self.handle = handle
@@ -29,6 +29,8 @@ class FirmwareBus:
         self._staged_kf: tuple[float, float] = (math.nan, math.nan)
         self.requests = 0
         self.op_counter_echo = 0
+        self.bus_fault_ticks = bus_fault_ticks  # this many ticks in a row with the command unsent -> bus fault
+        self.failed_ticks = 0
 
     # ---- read ----------------------------------------------------------------------------
     def _ingest(self, t: float) -> None:
@@ -67,6 +69,8 @@ class FirmwareBus:
             f=tuple(f),
             f_age_s=tuple(ages),
             driver_fault=int(fb.get("DriverStatus", 0)) in DRIVER_FAULT_STATES,
+            f_valid=tuple(ch.status_signal is None or self.sensors[ch.message].get(ch.status_signal, 0) == 0 for ch in self.channels),
+            bus_fault=self.failed_ticks >= self.bus_fault_ticks,
         )
 
     def _operator(self, name: str, v: dict) -> None:
@@ -88,7 +92,8 @@ class FirmwareBus:
 
     # ---- write ---------------------------------------------------------------------------
     def write(self, t: float, period: float, cmd: Command) -> None:
-        self.port.send("TorqueCommand", {"TorqueCmd": cmd.torque_nm, "DriveEnable": int(cmd.state is State.RUNNING)}, t)
+        ok = self.port.send("TorqueCommand", {"TorqueCmd": cmd.torque_nm, "DriveEnable": int(cmd.state is State.RUNNING)}, t)
+        self.failed_ticks = 0 if ok else self.failed_ticks + 1
         due = self.schedule.due_now(t)
         if due:
             st = self.status()

@@ -33,3 +33,4 @@ class ChannelSource:
     message: str
     signal: str
     scale: float = 1.0
+    status_signal: str | None = None  # the device's status signal; anything but 0 (OK) is invalid

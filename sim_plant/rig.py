@@ -18,6 +18,7 @@ import numpy as np
 from hal.bus import Port, Schedule
 
 from .direct import ZohPlant
+from .injection import DELAY_TICKS, FLOOD_PER_TICK, NOISE_BURST_USTRAIN, Injection
 from .model import PlantModel
 
 RIG_TX = ["MotorFeedback", "StrainSample", "TipAccel"]
@@ -98,7 +99,8 @@ class Delay:
 
 class CanRig:
     def __init__(self, port: Port, model: PlantModel, dt: float, driver: DriverConfig = DriverConfig(),
-                 gauges: tuple[GaugeConfig, ...] = (GaugeConfig(),), accel: AccelConfig = AccelConfig(), seed: int = 0):
+                 gauges: tuple[GaugeConfig, ...] = (GaugeConfig(),), accel: AccelConfig = AccelConfig(), seed: int = 0,
+                 injections: tuple[Injection, ...] = ()):
         self.port = port
         self.model = model
         self.plant = ZohPlant(model)
@@ -118,6 +120,13 @@ class CanRig:
         self.tau_rec: list[float] = []
         lo, hi = port.codec.signal_range("StrainSample", "Strain0")
         self._strain_range = (lo, hi)
+        self.injections = injections
+        self._last_payload: dict[str, tuple[int, bytes]] = {}
+        self._delayed: deque = deque()
+        self.injected_frames = 0
+
+    def _on(self, kind: str) -> bool:
+        return any(i.kind == kind and i.active(self.t) for i in self.injections)
 
     @property
     def t(self) -> float:
@@ -132,7 +141,10 @@ class CanRig:
     def take_frames(self) -> int:
         """Apply every pending command frame; returns how many torque commands came."""
         n = 0
+        lost = self._on("command-loss")
         for name, v in self.port.poll(self.t):
+            if lost and name == "TorqueCommand":
+                continue
             self.driver.on_frame(name, v, self.t)
             n += name == "TorqueCommand"
         return n
@@ -150,7 +162,38 @@ class CanRig:
         """Send the frames due at the rig's time (all of them with force: one per lockstep step)."""
         names = RIG_TX if force else self.schedule.due_now(self.t)
         for name in names:
-            self.port.send(name, self.sample(name), self.t)
+            self._emit(name, *self.port.codec.encode(name, self.sample(name)))
+        if self._on("frame-flood"):
+            self._flood()
+        if self._delayed and not self._on("delay"):
+            while self._delayed:  # the late frames arrive when the delay ends
+                self.port.send_raw(*self._delayed.popleft(), self.t)
+
+    def _emit(self, name: str, fid: int, payload: bytes) -> None:
+        """Send one device frame through whatever faults are injected."""
+        lost = {"MotorFeedback": "encoder-loss", "StrainSample": "strain-loss", "TipAccel": "accel-loss"}[name]
+        if self._on(lost):
+            return
+        if name == "StrainSample" and self._on("strain-freeze") and name in self._last_payload:
+            fid, payload = self._last_payload[name]  # stuck: the very same bytes, counter included
+        self._last_payload[name] = (fid, payload)
+        if self._on("crc-corrupt"):
+            payload = bytes([payload[0] ^ 0xA5]) + payload[1:]
+        copies = 2 if self._on("duplicate") else 1
+        for _ in range(copies):
+            if self._on("delay"):
+                self._delayed.append((fid, payload))
+                if len(self._delayed) > DELAY_TICKS * len(RIG_TX):
+                    self.port.send_raw(*self._delayed.popleft(), self.t)
+            else:
+                self.port.send_raw(fid, payload, self.t)
+
+    def _flood(self) -> None:
+        for _ in range(FLOOD_PER_TICK):
+            fid = int(self.rng.integers(0, 0x800))
+            data = bytes(self.rng.integers(0, 256, size=int(self.rng.integers(0, 9)), dtype=np.uint8))
+            self.port.send_raw(fid, data, self.t)
+            self.injected_frames += 1
 
     # ---- sensors ---------------------------------------------------------------------------
     def sample(self, name: str) -> dict[str, float]:
@@ -168,8 +211,9 @@ class CanRig:
         vals, over = [], False
         for g, m in zip(self.gauges, self.gauge_maps):
             eps = g.neutral_axis_m * m(self.plant.x, self.plant.tau) * 1e6 + g.bias_ustrain
-            if g.noise_ustrain:
-                eps += self.rng.normal(0.0, g.noise_ustrain)
+            sigma = g.noise_ustrain + (NOISE_BURST_USTRAIN if self._on("noise-burst") else 0.0)
+            if sigma:
+                eps += self.rng.normal(0.0, sigma)
             eps = round(eps / g.adc_step_ustrain) * g.adc_step_ustrain
             over |= not lo <= eps <= hi
             vals.append(eps)

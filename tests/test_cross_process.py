@@ -1,6 +1,8 @@
 """The rig and the firmware as separate processes, through a python-can-remote server on
 127.0.0.1 (these machines have no vcan), armed by `flexrig ctl`; the hub settles at theta_f."""
+import csv
 import json
+import signal
 import socket
 import subprocess
 import sys
@@ -109,3 +111,29 @@ def test_ctl_reports_a_rejected_request(remote_bus, tmp_path):
         out, err = fw.communicate(timeout=30)
     assert fw.returncode == 0, err  # SIGTERM is a clean, safe stop
     assert json.loads(out)["final_state"] == "IDLE"
+
+
+def test_a_killed_firmware_leaves_a_readable_log_and_telemetry(remote_bus, tmp_path):
+    log, tel = tmp_path / "fw.log", tmp_path / "tel.csv"
+    rig = flexrig("rig", *remote_bus, "--idle-exit", "3")
+    fw = flexrig("firmware", *remote_bus, "--log", str(log), "--telemetry", str(tel))
+    try:
+        deadline = time.monotonic() + 60
+        while ctl(remote_bus, "status", timeout=1.0).returncode != 0:
+            assert time.monotonic() < deadline
+        assert ctl(remote_bus, "arm").returncode == 0
+        time.sleep(3.0)
+        fw.send_signal(signal.SIGKILL)
+        fw.wait(10)
+    finally:
+        for p in (rig, fw):
+            if p.poll() is None:
+                p.kill()
+            p.communicate(timeout=30)
+    frames = list(can.LogReader(str(log)))  # every line parses
+    assert len(frames) > 1000 and frames[-1].timestamp >= frames[0].timestamp
+    rows = list(csv.reader(open(tel)))
+    assert rows[0][0] == "t_s" and len(rows) > 1000
+    complete = [r for r in rows[1:] if len(r) == len(rows[0])]
+    assert len(complete) >= len(rows) - 2  # at most the line being written was cut
+    assert any(int(r[1]) == 3 for r in complete)  # it was RUNNING when killed

@@ -76,11 +76,18 @@ def test_stale_encoder_faults_and_latches_and_reset_needs_the_cause_gone():
     assert fw.reset() is CommandResult.ACCEPTED and fw.state is State.IDLE
 
 
-def test_non_finite_inputs_fault_instead_of_becoming_a_torque():
-    for bad in (Inputs(math.nan, 0, 0, (0.0,), (0.0,)), Inputs(0, 0, 0, (math.inf,), (0.0,)), Inputs(0, 0, 0, (), ())):
+def test_non_finite_joint_input_faults_instead_of_becoming_a_torque():
+    fw = running()
+    cmd = fw.update(1e-3, 1e-3, Inputs(math.nan, 0, 0, (0.0,), (0.0,)))
+    assert fw.state is State.FAULT and cmd.torque_nm == 0.0 and Fault.ENCODER_INVALID in cmd.faults
+
+
+def test_non_finite_or_missing_channel_degrades_to_joint_pd():
+    for bad in (Inputs(0.1, 0.2, 0, (math.inf,), (0.0,)), Inputs(0.1, 0.2, 0, (), ())):
         fw = running()
         cmd = fw.update(1e-3, 1e-3, bad)
-        assert fw.state is State.FAULT and cmd.torque_nm == 0.0 and cmd.faults & (Fault.ENCODER_INVALID | Fault.CHANNEL_INVALID)
+        assert fw.state is State.RUNNING and Fault.CHANNEL_INVALID in cmd.faults and Fault.DEGRADED in cmd.faults
+        assert math.isfinite(cmd.torque_nm) and fw.status().active_channels == 0
 
 
 def test_missing_inputs_in_idle_do_not_fault_but_do_in_running():
