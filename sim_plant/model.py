@@ -107,11 +107,19 @@ class PlantModel:
         row[0] = self.params.length_m
         return X[..., : self.n_dof] @ row
 
+    def kinetic_energy(self, X: np.ndarray) -> np.ndarray:
+        """E_k of (1): hub, beam and payload, for states X (..., 2n)."""
+        v = X[..., self.n_dof :]
+        return 0.5 * np.einsum("...i,ij,...j->...", v, self.M, v)
+
+    def potential_energy(self, X: np.ndarray) -> np.ndarray:
+        """E_p of (2): EI/2 int y''^2 dx."""
+        q = X[..., : self.n_dof]
+        return 0.5 * np.einsum("...i,ij,...j->...", q, self.K, q)
+
     def energy(self, X: np.ndarray) -> np.ndarray:
         """E_k + E_p of (1)-(2) for states X (..., 2n)."""
-        n = self.n_dof
-        q, v = X[..., :n], X[..., n:]
-        return 0.5 * np.einsum("...i,ij,...j->...", v, self.M, v) + 0.5 * np.einsum("...i,ij,...j->...", q, self.K, q)
+        return self.kinetic_energy(X) + self.potential_energy(X)
 
     def base_moment(self, X: np.ndarray) -> np.ndarray:
         """EI y''(0, t) in N m."""

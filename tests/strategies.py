@@ -96,15 +96,20 @@ quant_steps = st.sampled_from([0.0, DBC_STRAIN_STEP, 10 * DBC_STRAIN_STEP, 1e-2,
 
 @st.composite
 def strain_noise(draw):
-    """(kind, sigma, step, seed): random Gaussian noise, or an adversarial bounded sequence
-    (a square wave at the sample rate, the worst case for a sampled integrator), then quantization."""
-    return draw(st.sampled_from(["gauss", "adversarial"])), draw(st.floats(0.0, 0.2)), draw(quant_steps), draw(st.integers(0, 2**16))
+    """(kind, sigma, step, seed, latency): random Gaussian noise, or an adversarial bounded
+    sequence (a square wave at the sample rate, the worst case for a sampled integrator), then
+    quantization, then a latency of 0-3 samples."""
+    return (draw(st.sampled_from(["gauss", "adversarial"])), draw(st.floats(0.0, 0.2)), draw(quant_steps),
+            draw(st.integers(0, 2**16)), draw(st.integers(0, 3)))
 
 
 def noisy_sensor(noise, n_channels: int):
-    kind, sigma, step, seed = noise
+    from collections import deque
+
+    kind, sigma, step, seed, latency = noise
     rng = np.random.default_rng(seed)
     k = [0]
+    late: deque = deque(maxlen=latency + 1)
 
     def q(v):
         return round(v / step) * step if step else v
@@ -115,7 +120,8 @@ def noisy_sensor(noise, n_channels: int):
             n = rng.normal(0.0, sigma, size=len(f)) if sigma else np.zeros(len(f))
         else:
             n = np.full(len(f), sigma * (1 if k[0] % 2 else -1))
-        return theta, thetadot, tuple(q(v + float(e)) for v, e in zip(f, n))
+        late.append(tuple(q(v + float(e)) for v, e in zip(f, n)))
+        return theta, thetadot, late[0]
 
     return sensor
 

@@ -93,7 +93,7 @@ def test_rig_and_firmware_processes_regulate_to_theta_f(remote_bus, tmp_path):
 
 
 def test_ctl_reports_a_rejected_request(remote_bus, tmp_path):
-    fw = flexrig("firmware", *remote_bus, "--realtime")
+    fw = flexrig("firmware", *remote_bus, "--realtime", "--log", str(tmp_path / "fw.log"))
     try:
         deadline = time.monotonic() + 60
         while ctl(remote_bus, "status", timeout=1.0).returncode != 0:
@@ -111,6 +111,9 @@ def test_ctl_reports_a_rejected_request(remote_bus, tmp_path):
         out, err = fw.communicate(timeout=30)
     assert fw.returncode == 0, err  # SIGTERM is a clean, safe stop
     assert json.loads(out)["final_state"] == "IDLE"
+    cmd = cantools.database.load_file(str(DBC)).get_message_by_name("TorqueCommand")
+    sent = [m for m in can.LogReader(str(tmp_path / "fw.log")) if m.arbitration_id == cmd.frame_id]
+    assert [cmd.decode(m.data)["DriveEnable"] for m in sent[-3:]] == [0, 0, 0]  # the safe stop's frames
 
 
 def test_a_killed_firmware_leaves_a_readable_log_and_telemetry(remote_bus, tmp_path):

@@ -52,3 +52,21 @@ def test_structural_damping_dissipates_energy():
         plant.step(0.0, 1e-3)
         E.append(m.energy(plant.x))
     assert np.all(np.diff(E) <= 1e-15) and E[-1] < 0.9 * E[0]
+
+
+def test_potential_energy_is_EI_over_2_times_the_integral_of_curvature_squared():
+    from sim_plant.amm import gauss_points
+
+    for kind in ("amm", "fem"):
+        m = build_model(BeamParams(), kind, modes=4, elements=6)
+        x0 = deformed_state(m, 7)
+        xs, w = gauss_points(1.0, 200) if kind == "amm" else (None, None)
+        if kind == "fem":  # integrate element by element: y'' is linear inside each element
+            edges = np.linspace(0, 1, 7)
+            pts = [gauss_points(b - a, 4) for a, b in zip(edges[:-1], edges[1:])]
+            xs = np.concatenate([a + p[0] for a, p in zip(edges[:-1], pts)])
+            w = np.concatenate([p[1] for p in pts])
+            xs = np.clip(xs, 0, 1 - 1e-12)
+        ypp = m.field(xs, 2) @ x0[1 : m.n_dof]
+        assert m.potential_energy(x0) == pytest.approx(0.5 * 2.0 * np.sum(w * ypp**2), rel=1e-9)
+        assert m.kinetic_energy(x0) > 0
