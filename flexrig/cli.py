@@ -13,6 +13,7 @@ from sim_plant import BeamParams, ParameterError
 from sim_plant.injection import KINDS, InjectionError, parse_injection
 
 from .rigfile import RigFileError
+from .sweep import SweepError
 
 EXIT_USAGE = 2
 
@@ -269,6 +270,28 @@ def cmd_ctl(a) -> int:
         return 1
     return 0
 
+def cmd_sweep(a) -> int:
+    from .simrun import progress_bar
+    from .sweep import AXES, build_cases, plot, run_cases, write_table
+
+    specs = {k: getattr(a, k) for k in AXES if getattr(a, k, None) is not None}
+    cases, rows = build_cases(specs, a.random, a.seed)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    import time as _t
+
+    t0 = _t.perf_counter()
+    results = run_cases(cases, a.duration, a.model, a.modes, a.workers, a.dask, progress=None if a.json else progress_bar())
+    wall = _t.perf_counter() - t0
+    table = out / f"sweep.{a.format}"
+    write_table(table, rows, results)
+    plot(out / "sweep.png", rows, results)
+    ticks = sum(int(round(a.duration * c.rate_hz)) for c in cases)
+    summ = {"cases": len(cases), "wall_s": round(wall, 3), "case_ticks_per_s": ticks / wall, "table": str(table)}
+    print(json.dumps(summ) if a.json else "\n".join(f"{k:18s} {v}" for k, v in summ.items()))
+    return 0
+
+
 def build_parser() -> Parser:
     p = Parser(prog="flexrig", description="Strain-feedback control of a flexible arm: plant, firmware, CAN rig.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
@@ -323,6 +346,24 @@ def build_parser() -> Parser:
     add_bus_arguments(f)
     f.set_defaults(func=cmd_firmware)
 
+    w = sub.add_parser("sweep", help="many closed loops at once (vectorised, the firmware's law on the ZOH plant)")
+    for opt, help_ in (("kp", "N m/rad"), ("kv", "N m s/rad"), ("kf", "base-strain channel gain"), ("x-s", "gauge location, m"),
+                       ("rate", "loop rate, Hz"), ("noise", "strain noise RMS, 1/m"), ("theta-f", "setpoint, rad"),
+                       ("length", "L, m"), ("EI", "EI, N m^2"), ("rho", "rho, kg/m"), ("hub-inertia", "I_h, kg m^2"),
+                       ("tip-mass", "M_t, kg"), ("damping", "modal damping ratio")):
+        w.add_argument(f"--{opt}", metavar="SPEC", help=f"{help_}: value, LO:HI:N grid, or LO:HI with --random")
+    w.add_argument("--random", type=count(1, 10_000_000), help="draw this many random cases from the LO:HI ranges")
+    w.add_argument("--seed", type=count(0, 2**31), default=0)
+    w.add_argument("--duration", type=positive_float, default=10.0, help="simulated seconds per case")
+    w.add_argument("--model", choices=["amm", "fem"], default="amm")
+    w.add_argument("--modes", type=count(1, 30), default=4)
+    w.add_argument("--workers", type=count(1, 256), default=2, help="local processes (default 2)")
+    w.add_argument("--dask", metavar="ADDRESS", help="send chunks to this Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    w.add_argument("--format", choices=["csv", "parquet"], default="csv")
+    w.add_argument("--out", default="sweep-out", help="output folder (default ./sweep-out)")
+    w.add_argument("--json", action="store_true")
+    w.set_defaults(func=cmd_sweep)
+
     c = sub.add_parser("ctl", help="operator host: arm, disarm, setpoint X, estop, reset, status")
     c.add_argument("action", choices=["arm", "disarm", "setpoint", "estop", "reset", "status"])
     c.add_argument("value", nargs="?", type=finite_float, help="setpoint in rad")
@@ -342,7 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     a = parser.parse_args(argv)
     try:
         return a.func(a)
-    except (UsageError, ConfigError, ParameterError, RigFileError, BusError, InjectionError) as e:
+    except (UsageError, ConfigError, ParameterError, RigFileError, BusError, InjectionError, SweepError) as e:
         print(f"flexrig {a.command}: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

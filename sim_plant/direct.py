@@ -46,6 +46,23 @@ class ZohPlant:
         return float(self.x[self.model.n_dof])
 
 
+class IvpPlant(ZohPlant):
+    """The same plant stepped by scipy's solve_ivp over each held-torque interval (the paper's
+    adaptive RK4(5) by default): the baseline the exact ZOH step is measured against."""
+
+    def __init__(self, model: PlantModel, x0: np.ndarray | None = None, method: str = "RK45", rtol: float = 1e-6, atol: float = 1e-9):
+        super().__init__(model, x0)
+        self.method, self.rtol, self.atol = method, rtol, atol
+
+    def step(self, tau: float, dt: float) -> None:
+        from scipy.integrate import solve_ivp
+
+        A, B = self.model.A, self.model.B
+        sol = solve_ivp(lambda t, x: A @ x + B * tau, (0.0, dt), self.x, method=self.method, rtol=self.rtol, atol=self.atol)
+        self.tau = tau
+        self.x = sol.y[:, -1].copy()
+
+
 class DirectRig:
     """Hardware role for Loop: ideal (or modelled) sensors on a ZohPlant; records the true state."""
 
@@ -89,12 +106,12 @@ def channel_outputs(model: PlantModel, config: FirmwareConfig) -> list[OutputMap
 
 def run_direct(model: PlantModel, config: FirmwareConfig, duration_s: float, sensor: SensorModel | None = None,
                x0: np.ndarray | None = None, progress: Callable[[int], None] | None = None,
-               actuator: ActuatorModel | None = None) -> DirectRun:
+               actuator: ActuatorModel | None = None, plant: ZohPlant | None = None) -> DirectRun:
     """Boot, arm and run the firmware against the ZOH plant for duration_s of simulated time."""
     fw = Firmware(config)
     fw.boot()
     fw.arm()
-    rig = DirectRig(ZohPlant(model, x0), channel_outputs(model, config), sensor, actuator)
+    rig = DirectRig(plant or ZohPlant(model, x0), channel_outputs(model, config), sensor, actuator)
     loop = Loop(fw, rig, SimulatedClock(), config.rate_hz)
     ticks = int(round(duration_s * config.rate_hz))
     loop.run(ticks=ticks, progress=progress)

@@ -1,0 +1,158 @@
+"""`flexrig sweep`: gain, location, rate, noise and plant-parameter studies, many cases at once.
+
+A SPEC is a value (`500`), a grid `LO:HI:N` (N values, inclusive), or with --random a range
+`LO:HI` sampled uniformly.  Grids combine as a Cartesian product; --random N draws N cases."""
+from __future__ import annotations
+
+import csv
+import itertools
+import math
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from firmware_model import Channel
+from sim_plant import BeamParams
+from sim_plant.sweep import Case, run_batch
+
+# option name -> (where it goes, field)
+AXES = {
+    "kp": ("case", "kp"), "kv": ("case", "kv"), "kf": ("channel", "kf"), "x_s": ("channel", "location_m"),
+    "rate": ("case", "rate_hz"), "noise": ("case", "noise"), "theta_f": ("case", "theta_f"),
+    "length": ("plant", "length_m"), "EI": ("plant", "flexural_rigidity_nm2"), "rho": ("plant", "linear_density_kg_per_m"),
+    "hub_inertia": ("plant", "hub_inertia_kgm2"), "tip_mass": ("plant", "tip_mass_kg"), "damping": ("plant", "damping_ratio"),
+}
+
+
+class SweepError(ValueError):
+    pass
+
+
+def parse_spec(name: str, text: str, random: bool) -> tuple[str, tuple[float, ...]]:
+    """('value'|'grid'|'range', numbers)."""
+    parts = text.split(":")
+    try:
+        nums = [float(p) for p in parts]
+    except ValueError:
+        raise SweepError(f"--{name.replace('_', '-')} {text!r}: expected a number, LO:HI:N or LO:HI") from None
+    if not all(math.isfinite(v) for v in nums):
+        raise SweepError(f"--{name.replace('_', '-')} {text!r}: values must be finite")
+    if len(nums) == 1:
+        return "value", (nums[0],)
+    if len(nums) == 2:
+        if not random:
+            raise SweepError(f"--{name.replace('_', '-')} {text!r}: a range LO:HI needs --random N (or give LO:HI:N)")
+        return "range", (nums[0], nums[1])
+    if len(nums) == 3 and nums[2] >= 1 and nums[2] == int(nums[2]):
+        return "grid", tuple(np.linspace(nums[0], nums[1], int(nums[2])))
+    raise SweepError(f"--{name.replace('_', '-')} {text!r}: expected a number, LO:HI:N (N a whole number >= 1) or LO:HI")
+
+
+def build_cases(specs: dict[str, str], random_n: int | None, seed: int = 0) -> tuple[list[Case], list[dict]]:
+    parsed = {k: parse_spec(k, v, random_n is not None) for k, v in specs.items()}
+    if random_n is not None:
+        rng = np.random.default_rng(seed)
+        rows = [{k: (float(rng.uniform(*v)) if kind == "range" else float(rng.choice(v))) for k, (kind, v) in parsed.items()} for _ in range(random_n)]
+    else:
+        keys = list(parsed)
+        rows = [dict(zip(keys, combo)) for combo in itertools.product(*(parsed[k][1] for k in keys))] if keys else [{}]
+    cases = []
+    for i, row in enumerate(rows):
+        case, chan, plant = {}, {}, {}
+        for k, v in row.items():
+            where, fld = AXES[k]
+            {"case": case, "channel": chan, "plant": plant}[where][fld] = v
+        c = Case(seed=seed + i)
+        c = replace(c, params=replace(BeamParams(), **plant), channels=(replace(Channel(), **chan),), **case)
+        cases.append(c)
+    return cases, rows
+
+
+def _run_chunk(args):
+    cases, duration, model, modes = args
+    return run_batch(cases, duration, model, modes)
+
+
+def run_cases(cases: list[Case], duration_s: float, model: str = "amm", modes: int = 4, workers: int = 2,
+              dask_address: str | None = None, chunk: int = 500, progress: Callable[[float], None] | None = None) -> list[dict]:
+    """Batches of equal rate, run on local processes or on a Dask cluster; results in case order."""
+    order: dict[float, list[int]] = {}
+    for i, c in enumerate(cases):
+        order.setdefault(c.rate_hz, []).append(i)
+    jobs, index = [], []
+    for idx in order.values():
+        for j in range(0, len(idx), chunk):
+            part = idx[j : j + chunk]
+            jobs.append(([cases[i] for i in part], duration_s, model, modes))
+            index.append(part)
+    results: list[dict | None] = [None] * len(cases)
+    done = 0
+
+    def collect(part, res):
+        nonlocal done
+        for i, r in zip(part, res):
+            results[i] = r
+        done += 1
+        if progress:
+            progress(done / len(jobs))
+
+    if dask_address:
+        from dask.distributed import Client, as_completed
+
+        with Client(dask_address) as client:
+            futures = {client.submit(_run_chunk, job, pure=False): part for job, part in zip(jobs, index)}
+            for fut in as_completed(futures):
+                collect(futures[fut], fut.result())
+    elif workers > 1 and len(jobs) > 1:
+        with ProcessPoolExecutor(max_workers=workers) as ex:
+            for part, res in zip(index, ex.map(_run_chunk, jobs)):
+                collect(part, res)
+    else:
+        for job, part in zip(jobs, index):
+            collect(part, _run_chunk(job))
+    return results  # type: ignore[return-value]
+
+
+def write_table(path: Path, rows: list[dict], results: list[dict]) -> None:
+    keys = list(rows[0]) if rows and rows[0] else []
+    table = [{**r, **m} for r, m in zip(rows, results)]
+    if path.suffix == ".parquet":
+        import pandas as pd  # optional: only for Parquet output
+
+        pd.DataFrame(table).to_parquet(path)
+        return
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys + list(results[0]))
+        w.writeheader()
+        w.writerows(table)
+
+
+def plot(path: Path, rows: list[dict], results: list[dict]) -> None:
+    """Tip overshoot and settling time against the first swept axis (kf if swept): the trend of
+    the paper's Figs. 5-8 as a curve."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    axis = "kf" if rows and "kf" in rows[0] else (next(iter(rows[0])) if rows and rows[0] else None)
+    if axis is None:
+        return
+    x = np.array([r[axis] for r in rows])
+    o = np.argsort(x)
+    fig, ax = plt.subplots(2, 1, figsize=(6.4, 6), sharex=True, dpi=100)
+    ax[0].plot(x[o], [results[i]["tip_overshoot_pct"] for i in o], ".-")
+    ax[0].set_ylabel("tip overshoot (%)")
+    ax[1].plot(x[o], [results[i]["tip_settle_s"] for i in o], ".-", label="tip")
+    ax[1].plot(x[o], [results[i]["theta_settle_s"] for i in o], ".-", label="hub")
+    ax[1].set_ylabel("2 % settling time (s)")
+    ax[1].set_xlabel(axis)
+    ax[1].legend()
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

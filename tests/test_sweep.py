@@ -1,0 +1,76 @@
+"""flexrig sweep: the vectorised kernel equals the firmware's own loop, case by case; the
+command writes its table and plot; chunks run on local processes or a Dask cluster."""
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from firmware_model import Channel, FirmwareConfig, Gains, Limits
+from flexrig.cli import main
+from flexrig.sweep import build_cases, run_cases
+from sim_plant import BeamParams, build_model
+from sim_plant.direct import run_direct
+from sim_plant.sweep import Case, run_batch
+from sim_plant.trajectory import METRIC_KEYS, metrics
+
+
+def firmware_metrics(c: Case, duration):
+    cfg = FirmwareConfig(rate_hz=c.rate_hz, gains=Gains(c.kp, c.kv, c.channels), limits=Limits(c.torque_limit), theta_f_rad=c.theta_f)
+    return metrics(run_direct(build_model(c.params), cfg, duration).trajectory)
+
+
+@pytest.mark.parametrize("heterogeneous", [False, True])
+def test_vectorised_kernel_equals_the_firmware_loop(heterogeneous):
+    if heterogeneous:  # different plants and channel kinds: the batched-matrix path
+        cases = [Case(params=BeamParams(tip_mass_kg=0.0), channels=(Channel("strain", 0.2, 300.0),), theta_f=-0.3),
+                 Case(params=BeamParams(length_m=1.3, damping_ratio=0.02), channels=(Channel("acceleration", 1.3, 1.0),)),
+                 Case(params=BeamParams(hub_inertia_kgm2=0.3), kp=30.0, kv=3.0, channels=(Channel("rotation", 1.0, 2000.0),), torque_limit=2.0)]
+    else:
+        cases = [Case(channels=(Channel("strain", 0.0, kf),)) for kf in (0.0, 200.0, 500.0, 1000.0)]
+    got = run_batch(cases, 3.0)
+    for c, m in zip(cases, got):
+        ref = firmware_metrics(c, 3.0)
+        for k in METRIC_KEYS:
+            assert m[k] == pytest.approx(ref[k], rel=1e-9, abs=1e-12), k
+
+
+def test_grid_and_random_case_building():
+    cases, rows = build_cases({"kf": "0:1000:3", "kp": "10:20:2"}, None)
+    assert len(cases) == 6 and {r["kf"] for r in rows} == {0.0, 500.0, 1000.0}
+    assert cases[5].kp == 20.0 and cases[5].channels[0].kf == 1000.0
+    cases, rows = build_cases({"kf": "100:900", "tip_mass": "0:0.2", "rate": "1000"}, random_n=20, seed=3)
+    assert len(cases) == 20 and all(100 <= c.channels[0].kf <= 900 and 0 <= c.params.tip_mass_kg <= 0.2 for c in cases)
+
+
+def test_sweep_command_writes_table_and_plot(tmp_path, capsys):
+    assert main(["sweep", "--kf", "0:1000:5", "--duration", "3", "--out", str(tmp_path), "--json", "--workers", "2"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    rows = list(csv.DictReader(open(tmp_path / "sweep.csv")))
+    assert s["cases"] == 5 and len(rows) == 5 and rows[2]["kf"] == "500.0"
+    over = [float(r["tip_overshoot_pct"]) for r in rows]
+    assert over[2] < over[0]  # strain feedback reduces the tip overshoot (the paper's trend)
+    assert (tmp_path / "sweep.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_local_processes_give_the_same_results_as_one():
+    cases, _ = build_cases({"kf": "0:1000:6", "noise": "0:0.01:2"}, None)
+    one = run_cases(cases, 1.0, workers=1, chunk=4)
+    two = run_cases(cases, 1.0, workers=2, chunk=4)
+    assert one == two
+
+
+@pytest.mark.parametrize("bad", [["--kf", "abc"], ["--kf", "0:1"], ["--kf", "0:1:2.5"], ["--kp", "nan"]])
+def test_bad_specs_are_one_line(bad, tmp_path, capsys):
+    assert main(["sweep", *bad, "--out", str(tmp_path)]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_sweep_on_a_local_dask_cluster_on_loopback():
+    import distributed  # in the test extras
+
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None) as cluster:
+        cases, _ = build_cases({"kf": "0:1000:4"}, None)
+        remote = run_cases(cases, 1.0, dask_address=cluster.scheduler_address, chunk=2)
+    local = run_cases(cases, 1.0, workers=1, chunk=2)
+    assert remote == local
