@@ -48,7 +48,8 @@ class RealTimeClock:
     """Wall-clock time from time.monotonic(), zero at construction.
 
     sleep_until sleeps to `spin_s` before the deadline and busy-waits the rest: the OS sleep
-    alone overshoots by tens of microseconds."""
+    alone overshoots by tens of microseconds.  The busy-wait yields (sleep(0)) on every turn, so
+    the process's other threads (python-can's Notifier, a rig) are not starved of the GIL."""
 
     realtime = True
 
@@ -64,7 +65,7 @@ class RealTimeClock:
         if remaining > self.spin_s:
             time.sleep(remaining - self.spin_s)
         while self.now() < deadline:
-            pass
+            time.sleep(0)
 
 
 @dataclass

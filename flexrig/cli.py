@@ -292,6 +292,12 @@ def cmd_sweep(a) -> int:
     return 0
 
 
+def cmd_bench(a) -> int:
+    from .bench import main as bench_main
+
+    return bench_main(a.quick, a.json)
+
+
 def build_parser() -> Parser:
     p = Parser(prog="flexrig", description="Strain-feedback control of a flexible arm: plant, firmware, CAN rig.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
@@ -363,6 +369,11 @@ def build_parser() -> Parser:
     w.add_argument("--out", default="sweep-out", help="output folder (default ./sweep-out)")
     w.add_argument("--json", action="store_true")
     w.set_defaults(func=cmd_sweep)
+
+    b = sub.add_parser("bench", help="speed figures beside their baselines (tick, real time, lockstep, ZOH, bus load, sweep, memory)")
+    b.add_argument("--quick", action="store_true", help="a shortened run (under a minute)")
+    b.add_argument("--json", action="store_true")
+    b.set_defaults(func=cmd_bench)
 
     c = sub.add_parser("ctl", help="operator host: arm, disarm, setpoint X, estop, reset, status")
     c.add_argument("action", choices=["arm", "disarm", "setpoint", "estop", "reset", "status"])

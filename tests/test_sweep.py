@@ -3,7 +3,6 @@ command writes its table and plot; chunks run on local processes or a Dask clust
 import csv
 import json
 
-import numpy as np
 import pytest
 
 from firmware_model import Channel, FirmwareConfig, Gains, Limits

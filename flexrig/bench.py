@@ -1,0 +1,304 @@
+"""`flexrig bench`: the speed figures of the project, each beside a baseline measured in the
+same run.  Medians and percentiles, never single samples.  `--quick` shortens every part."""
+from __future__ import annotations
+
+import gc
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+
+import can
+import numpy as np
+
+from firmware_model import Channel, LawState, Loop, Measurement, RealTimeClock, control_step
+from hal.bus import Port
+from hal.busload import bus_load
+from hal.codec import Codec
+from sim_plant import build_model
+from sim_plant.direct import IvpPlant, ZohPlant, run_direct
+from sim_plant.sweep import Case, run_batch
+
+from .rigfile import load_rig
+from .simrun import make_firmware, run_embedded
+
+
+def pct(a, q) -> float:
+    return float(np.percentile(np.asarray(a), q))
+
+
+class ReplayBus(can.BusABC):
+    """A bus that hands out prepared frames and swallows sends: the tick's own work, no transport."""
+
+    def __init__(self):
+        self.queue: list[can.Message] = []
+        super().__init__(channel="replay")
+
+    def send(self, msg, timeout=None):
+        pass
+
+    def _recv_internal(self, timeout):
+        return (self.queue.pop(0) if self.queue else None), False
+
+
+def bench_tick(n: int) -> dict:
+    """decode the tick's input frames + E2E + checks + control law + encode the command."""
+    rig = load_rig(None)
+    bus = ReplayBus()
+    codec = Codec()
+    port = Port(bus, codec, codec.messages_for("FIRMWARE"))
+    fw, hw = make_firmware(port, rig)
+    fw.record = False
+    fw.boot()
+    fw.arm()
+    src = Codec()
+    frames = []
+    for k in range(n):
+        th = 0.5 * k / n
+        frames.append([can.Message(arbitration_id=fid, data=p, is_extended_id=False) for fid, p in (
+            src.encode("MotorFeedback", {"EncoderAngle": th, "HubVelocity": 0.3, "DriverStatus": 1}),
+            src.encode("StrainSample", {"Strain0": 100.0 * np.sin(k / 50), "Strain1": 0.0, "AmpStatus": 0}))])
+    times = np.empty(n)
+    pc = time.perf_counter
+    for k in range(n):
+        bus.queue.extend(frames[k])
+        t = k * 1e-3
+        t0 = pc()
+        cmd = fw.update(t, 1e-3, hw.read(t, 1e-3))
+        port.send("TorqueCommand", {"TorqueCmd": cmd.torque_nm, "DriveEnable": 1}, t)
+        times[k] = pc() - t0
+    # baseline: the pure control law alone, same inputs
+    g = rig.firmware.gains
+    st = LawState.zero(1)
+    law = np.empty(n)
+    for k in range(n):
+        m = Measurement(0.5 * k / n, 0.3, (0.1 * np.sin(k / 50),))
+        t0 = pc()
+        st, _ = control_step(st, m, 0.5, g, 10.0, 1e-3)
+        law[k] = pc() - t0
+    state, faults = fw.state.name, str(fw.faults)
+    bus.shutdown()
+    return {"tick_us_median": pct(times, 50) * 1e6, "tick_us_p99": pct(times, 99) * 1e6,
+            "law_only_us_median": pct(law, 50) * 1e6, "tick_state": state, "tick_faults": faults}
+
+
+@contextmanager
+def realtime_privileges():
+    """SCHED_FIFO, mlockall and gc off where Linux permits; reports which were in force."""
+    got = {"sched_fifo": False, "mlockall": False, "gc_disabled": False}
+    old_policy = None
+    try:
+        old_policy = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+        got["sched_fifo"] = True
+    except (OSError, AttributeError):
+        pass
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        got["mlockall"] = libc.mlockall(3) == 0  # MCL_CURRENT | MCL_FUTURE
+    except OSError:
+        pass
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    got["gc_disabled"] = True
+    try:
+        yield got
+    finally:
+        gc.enable()
+        gc.unfreeze()
+        if got["sched_fifo"] and old_policy is not None:
+            try:
+                os.sched_setscheduler(0, old_policy[0], old_policy[1])
+            except OSError:
+                pass
+        if got["mlockall"]:
+            ctypes.CDLL(None).munlockall()
+
+
+def _period_stats(lateness: np.ndarray, period: float) -> tuple[dict, int]:
+    """Period error = how late each tick started after its absolute deadline; missed = ticks
+    that started a whole period or more late (their deadline was skipped)."""
+    err = np.asarray(lateness)
+    return {"p50": pct(err, 50) * 1e6, "p99": pct(err, 99) * 1e6, "max": float(err.max()) * 1e6}, int(np.sum(err >= period))
+
+
+def bench_realtime(seconds: float) -> dict:
+    """The firmware at 1 kHz for `seconds` against the rig running free in its own process
+    (python-can-remote server on 127.0.0.1: these machines have no vcan), beside a bare
+    absolute-deadline loop run first in this same process with the rig already publishing."""
+    import socket
+
+    with socket.socket() as s_:
+        s_.bind(("127.0.0.1", 0))
+        port_no = s_.getsockname()[1]
+    url = f"ws://127.0.0.1:{port_no}/"
+    server = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "bench", "-H", "127.0.0.1", "-p", str(port_no)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    procs = [server]
+    try:
+        deadline = time.monotonic() + 20
+        while socket.socket().connect_ex(("127.0.0.1", port_no)) != 0:
+            if time.monotonic() > deadline:
+                raise RuntimeError("python-can-remote server did not start")
+            time.sleep(0.1)
+        procs.append(subprocess.Popen([sys.executable, "-m", "flexrig", "rig", "--realtime", "-i", "remote", "-c", url, "--idle-exit", "30"],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        rig = load_rig(None)
+        bus = can.Bus(interface="remote", channel=url)
+        codec = Codec()
+        fw_port = Port(bus, codec, codec.messages_for("FIRMWARE"), threaded=True)
+        fw, hw = make_firmware(fw_port, rig)
+        fw.record = False
+        op_bus = can.Bus(interface="remote", channel=url)
+        op_codec = Codec()
+        op = Port(op_bus, op_codec, op_codec.messages_for("OPERATOR"))
+        deadline = time.monotonic() + 30
+        while hw.sensors["MotorFeedback"].updates == 0:  # wait for the rig
+            hw.read(0.0, 1e-3)
+            if time.monotonic() > deadline:
+                raise RuntimeError("the rig process did not start publishing")
+            time.sleep(0.05)
+        ticks = int(seconds * 1000)
+        with realtime_privileges() as privileges:
+            clock = RealTimeClock()
+            late = np.empty(ticks)
+            k = 0
+            for i in range(ticks):  # the bare loop keeps the same skip-ahead policy as Loop
+                clock.sleep_until(k * 1e-3)
+                late[i] = clock.now() - k * 1e-3
+                k = max(k + 1, int(clock.now() / 1e-3) + 1) if late[i] >= 1e-3 else k + 1
+            bare, bare_missed = _period_stats(late, 1e-3)
+            fw.boot()
+            op.send("OperatorCommand", {"Request": 1, "Setpoint": 0.0})
+            loop = Loop(fw, hw, RealTimeClock(), 1000.0)
+            loop.run(ticks=ticks)
+            fw_err, _ = _period_stats(np.array(loop.stats.period_err_s), 1e-3)
+            fw_missed = loop.stats.overruns
+        theta = hw.sensors["MotorFeedback"].get("EncoderAngle")
+        for p_ in (fw_port, op):
+            p_.close()
+        bus.shutdown()
+        op_bus.shutdown()
+    finally:
+        for p_ in reversed(procs):
+            p_.terminate()
+            p_.wait(10)
+    return {"rt_period_err_us_p50": fw_err["p50"], "rt_period_err_us_p99": fw_err["p99"], "rt_period_err_us_max": fw_err["max"],
+            "rt_missed": fw_missed, "rt_baseline_period_err_us_p50": bare["p50"],
+            "rt_baseline_period_err_us_p99": bare["p99"], "rt_baseline_period_err_us_max": bare["max"], "rt_baseline_missed": bare_missed,
+            "rt_final_state": fw.state.name, "rt_final_theta_rad": theta, "rt_privileges": privileges}
+
+
+def bench_lockstep(seconds: float) -> dict:
+    rig = load_rig(None)
+    t0 = time.perf_counter()
+    run_embedded(rig, seconds)
+    bus = seconds / (time.perf_counter() - t0)
+    model = build_model(rig.plant, "amm", 4)
+    t0 = time.perf_counter()
+    run_direct(model, rig.firmware, seconds)
+    direct = seconds / (time.perf_counter() - t0)
+    return {"lockstep_rtf_bus": bus, "lockstep_rtf_direct": direct}
+
+
+class Timed:
+    """Wraps a plant and accumulates the time spent in its step() alone."""
+
+    def __init__(self, plant):
+        self.plant, self.spent = plant, 0.0
+
+    def __getattr__(self, name):
+        return getattr(self.plant, name)
+
+    def step(self, tau, dt):
+        t0 = time.perf_counter()
+        self.plant.step(tau, dt)
+        self.spent += time.perf_counter() - t0
+
+
+def bench_zoh(seconds: float) -> dict:
+    """Plant stepping on the paper's kf500 case sampled at 1 kHz: the exact ZOH step against
+    solve_ivp RK45 (the paper's method, rtol 1e-6) over each held-torque interval, timing only
+    the stepping; errors of theta against DOP853 at rtol 1e-12."""
+    rig = load_rig(None)
+    model = build_model(rig.plant, "amm", 4)
+
+    def theta(plant):
+        timed = Timed(plant)
+        r = run_direct(model, rig.firmware, seconds, plant=timed)
+        return r.trajectory.theta, timed.spent
+
+    ref, _ = theta(IvpPlant(model, method="DOP853", rtol=1e-12, atol=1e-14))
+    zoh, t_zoh = theta(ZohPlant(model))
+    rk, t_rk = theta(IvpPlant(model, method="RK45", rtol=1e-6, atol=1e-9))
+    return {"zoh_speedup_vs_rk45": t_rk / t_zoh, "zoh_max_err": float(np.max(np.abs(zoh - ref))),
+            "rk45_max_err": float(np.max(np.abs(rk - ref))), "zoh_s": t_zoh, "rk45_s": t_rk}
+
+
+def bench_sweep(cases: int, seconds: float) -> dict:
+    batch = [Case(channels=(Channel("strain", 0.0, kf),)) for kf in np.linspace(0, 1000, cases)]
+    t0 = time.perf_counter()
+    run_batch(batch, seconds)
+    vec = cases * seconds * 1000 / (time.perf_counter() - t0)
+    # baseline: the firmware's own loop, one case at a time
+    rig = load_rig(None)
+    model = build_model(rig.plant, "amm", 4)
+    t0 = time.perf_counter()
+    run_direct(model, rig.firmware, seconds)
+    scalar = seconds * 1000 / (time.perf_counter() - t0)
+    return {"sweep_case_ticks_per_s": vec, "sweep_baseline_case_ticks_per_s": scalar}
+
+
+def bench_rss(seconds: float) -> dict:
+    def peak(cmd):
+        # a fresh parent per measurement: RUSAGE_CHILDREN is the largest child of that parent only
+        probe = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:], check=True, capture_output=True); "
+                 "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+        r = subprocess.run([sys.executable, "-c", probe, *cmd], check=True, capture_output=True, text=True)
+        return int(r.stdout.strip()) / 1024.0
+
+    base = peak([sys.executable, "-c", "import flexrig.cli, flexrig.simrun"])
+    with tempfile.TemporaryDirectory() as d:
+        sim = peak([sys.executable, "-m", "flexrig", "sim", "--duration", str(seconds), "--out", d, "--json"])
+    return {"sim_peak_rss_mb": sim, "sim_baseline_rss_mb": base}
+
+
+def run(quick: bool) -> dict:
+    q = quick
+    out: dict = {"quick": q}
+    out.update(bench_tick(2000 if q else 20000))
+    out.update(bench_realtime(2.0 if q else 30.0))
+    out.update(bench_lockstep(2.0 if q else 10.0))
+    out.update(bench_zoh(1.0 if q else 10.0))
+    out["bus_load_pct"] = {str(b): round(bus_load(Codec(), b)["percent"], 2) for b in (125_000, 250_000, 500_000, 1_000_000)}
+    out.update(bench_sweep(200 if q else 1000, 1.0))
+    out.update(bench_rss(10.0))
+    return out
+
+
+def format_table(r: dict) -> str:
+    rows = [
+        ("firmware tick (median / p99)", f"{r['tick_us_median']:.1f} / {r['tick_us_p99']:.1f} us", f"law alone {r['law_only_us_median']:.1f} us"),
+        ("real-time period error p99", f"{r['rt_period_err_us_p99']:.1f} us, {r['rt_missed']} missed",
+         f"bare loop {r['rt_baseline_period_err_us_p99']:.1f} us, {r['rt_baseline_missed']} missed"),
+        ("lockstep over the bus", f"{r['lockstep_rtf_bus']:.1f}x real time", "real time 1x"),
+        ("lockstep direct", f"{r['lockstep_rtf_direct']:.1f}x real time", "real time 1x"),
+        ("plant stepping, ZOH vs RK45", f"{r['zoh_speedup_vs_rk45']:.0f}x faster, err {r['zoh_max_err']:.1e} rad", f"RK45 err {r['rk45_max_err']:.1e} rad"),
+        ("bus load at 1 Mbit/s", f"{r['bus_load_pct']['1000000']} %", "limit 50 %"),
+        ("sweep", f"{r['sweep_case_ticks_per_s']:.2e} case-ticks/s", f"firmware loop {r['sweep_baseline_case_ticks_per_s']:.2e}"),
+        ("flexrig sim peak RSS", f"{r['sim_peak_rss_mb']:.0f} MB", f"imports alone {r['sim_baseline_rss_mb']:.0f} MB"),
+    ]
+    w = max(len(a) for a, *_ in rows)
+    return "\n".join(f"{a:{w}s}  {b:38s}  {c}" for a, b, c in rows) + f"\nprivileges in force: {r['rt_privileges']}"
+
+
+def main(quick: bool, as_json: bool) -> int:
+    r = run(quick)
+    print(json.dumps(r) if as_json else format_table(r))
+    return 0

@@ -1,0 +1,20 @@
+"""`flexrig bench --quick --json` runs and reports every figure with its baseline.  No timing is
+asserted here (these machines are shared and noisy): the numbers live in the bench's output."""
+import json
+import subprocess
+import sys
+
+KEYS = ["tick_us_median", "tick_us_p99", "rt_period_err_us_p99", "rt_baseline_period_err_us_p99", "rt_missed", "rt_baseline_missed",
+        "lockstep_rtf_bus", "lockstep_rtf_direct", "zoh_speedup_vs_rk45", "zoh_max_err", "rk45_max_err", "bus_load_pct",
+        "sweep_case_ticks_per_s", "sim_peak_rss_mb"]
+
+
+def test_bench_quick_reports_every_key():
+    r = subprocess.run([sys.executable, "-m", "flexrig", "bench", "--quick", "--json"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    for k in KEYS:
+        assert k in out, k
+    assert set(out["bus_load_pct"]) == {"125000", "250000", "500000", "1000000"}
+    assert out["zoh_max_err"] < out["rk45_max_err"]  # exact stepping is more accurate than RK45 at rtol 1e-6
+    assert set(out["rt_privileges"]) == {"sched_fifo", "mlockall", "gc_disabled"}
