@@ -207,36 +207,28 @@ def bench_lockstep(seconds: float) -> dict:
     return {"lockstep_rtf_bus": bus, "lockstep_rtf_direct": direct}
 
 
-class Timed:
-    """Wraps a plant and accumulates the time spent in its step() alone."""
-
-    def __init__(self, plant):
-        self.plant, self.spent = plant, 0.0
-
-    def __getattr__(self, name):
-        return getattr(self.plant, name)
-
-    def step(self, tau, dt):
-        t0 = time.perf_counter()
-        self.plant.step(tau, dt)
-        self.spent += time.perf_counter() - t0
-
-
 def bench_zoh(seconds: float) -> dict:
-    """Plant stepping on the paper's kf500 case sampled at 1 kHz: the exact ZOH step against
-    solve_ivp RK45 (the paper's method, rtol 1e-6) over each held-torque interval, timing only
-    the stepping; errors of theta against DOP853 at rtol 1e-12."""
+    """Plant stepping on the paper's kf500 case at 1 kHz: the firmware's torque history is
+    replayed through the exact ZOH step and through solve_ivp RK45 (the paper's method, rtol
+    1e-6) over each held-torque interval, timing only the stepping; theta errors against DOP853
+    at rtol 1e-12 on the same history."""
     rig = load_rig(None)
     model = build_model(rig.plant, "amm", 4)
+    taus = [float(t) for t in run_direct(model, rig.firmware, seconds).trajectory.tau[:-1]]
+    dt = rig.firmware.period_s
 
-    def theta(plant):
-        timed = Timed(plant)
-        r = run_direct(model, rig.firmware, seconds, plant=timed)
-        return r.trajectory.theta, timed.spent
+    def replay(plant):
+        th = np.empty(len(taus) + 1)
+        th[0] = plant.theta
+        t0 = time.perf_counter()
+        for k, tau in enumerate(taus):
+            plant.step(tau, dt)
+            th[k + 1] = plant.x[0]
+        return th, time.perf_counter() - t0
 
-    ref, _ = theta(IvpPlant(model, method="DOP853", rtol=1e-12, atol=1e-14))
-    zoh, t_zoh = theta(ZohPlant(model))
-    rk, t_rk = theta(IvpPlant(model, method="RK45", rtol=1e-6, atol=1e-9))
+    ref, _ = replay(IvpPlant(model, method="DOP853", rtol=1e-12, atol=1e-14))
+    zoh, t_zoh = replay(ZohPlant(model))
+    rk, t_rk = replay(IvpPlant(model, method="RK45", rtol=1e-6, atol=1e-9))
     return {"zoh_speedup_vs_rk45": t_rk / t_zoh, "zoh_max_err": float(np.max(np.abs(zoh - ref))),
             "rk45_max_err": float(np.max(np.abs(rk - ref))), "zoh_s": t_zoh, "rk45_s": t_rk}
 

@@ -21,21 +21,49 @@ ActuatorModel = Callable[[float], float]
 
 
 class ZohPlant:
-    """The plant state and its exact ZOH step; the discretisation is cached per period."""
+    """The plant state and its exact ZOH step; the discretisation is cached per period.
+
+    The state lives in an augmented vector [x, tau] so that a step is one matrix-vector product
+    with [Ad | Bd] (half the cost of Ad @ x + Bd * tau for these small systems)."""
 
     def __init__(self, model: PlantModel, x0: np.ndarray | None = None):
         self.model = model
-        self.x = np.zeros(2 * model.n_dof) if x0 is None else np.array(x0, dtype=float)
-        self.tau = 0.0
-        self._zoh: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        n2 = 2 * model.n_dof
+        self._xa = np.zeros(n2 + 1)
+        if x0 is not None:
+            self._xa[:n2] = x0
+        self._zoh: dict[float, np.ndarray] = {}
+        self._dt = None  # the period of the cached discretisation below
+
+    @property
+    def x(self) -> np.ndarray:
+        """The plant state [q, q'] (a view: writing into it changes the plant)."""
+        return self._xa[:-1]
+
+    @x.setter
+    def x(self, value) -> None:
+        self._xa[:-1] = value
+
+    @property
+    def tau(self) -> float:
+        """The torque held over the last step."""
+        return float(self._xa[-1])
+
+    @tau.setter
+    def tau(self, value: float) -> None:
+        self._xa[-1] = value
 
     def step(self, tau: float, dt: float) -> None:
-        key = round(dt, 12)
-        if key not in self._zoh:
-            self._zoh[key] = self.model.zoh(dt)
-        Ad, Bd = self._zoh[key]
-        self.tau = tau
-        self.x = Ad @ self.x + Bd * tau
+        if dt != self._dt:  # a new period (rare: an overrun, or another rate)
+            key = round(dt, 12)
+            if key not in self._zoh:
+                Ad, Bd = self.model.zoh(dt)
+                self._zoh[key] = np.hstack([Ad, Bd[:, None]])
+            self._AB = self._zoh[key]
+            self._dt = dt
+        xa = self._xa
+        xa[-1] = tau
+        xa[:-1] = self._AB @ xa
 
     @property
     def theta(self) -> float:
