@@ -194,16 +194,16 @@ def plot_run(path: Path, tr: Trajectory) -> None:
 
 
 def progress_bar(stream=sys.stderr) -> Callable[[float], None]:
+    """A text progress bar on stderr: every percent on a terminal, every 25 % in a log."""
     last = [-1]
+    step = 1 if stream.isatty() else 25
 
     def show(frac: float) -> None:
         pct = int(frac * 100)
-        if pct != last[0] and stream.isatty() or pct in (0, 25, 50, 75, 100) and pct != last[0]:
-            last[0] = pct
-            bar = "#" * (pct // 4)
-            stream.write(f"\r[{bar:25s}] {pct:3d}%")
-            if pct >= 100:
-                stream.write("\n")
-            stream.flush()
+        if pct == last[0] or (pct % step and pct < 100):
+            return
+        last[0] = pct
+        stream.write(f"\r[{'#' * (pct // 4):25s}] {pct:3d}%" + ("\n" if pct >= 100 else ""))
+        stream.flush()
 
     return show

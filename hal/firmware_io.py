@@ -11,7 +11,6 @@ from firmware_model import Command, CommandResult, Inputs, Request, State, Statu
 from .bus import Port, Schedule
 from .ports import ChannelSource, SensorPort
 
-FIRMWARE_RX = {"MotorFeedback", "StrainSample", "TipAccel", "OperatorCommand", "GainConfig", "GainConfigKf", "EStop"}
 STATUS_MESSAGES = ["FwStatus", "FwTelemetry", "FwAccum"]
 REQUESTS = {1: "arm", 2: "disarm", 3: "reset", 4: "setpoint"}
 DRIVER_FAULT_STATES = {2, 3}  # DriverStatus WATCHDOG_TRIPPED, FAULT (DBC value table)

@@ -7,7 +7,7 @@ exact ZOH plant.  Same semantics as `run_direct` with ideal sensors (proven equa
 Metrics are accumulated online (O(cases) memory), with the definitions of trajectory.metrics."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
@@ -29,23 +29,6 @@ class Case:
     noise: float = 0.0  # Gaussian noise on every f sample, in f's unit
     torque_limit: float = 10.0
     seed: int = 0
-
-
-@dataclass
-class Batch:
-    """Cases with one model size, one rate and one channel count: stepped together."""
-
-    cases: list[Case]
-    model: str = "amm"
-    modes: int = 4
-    elements: int = 8
-    ad: np.ndarray = field(init=False)
-
-    def __post_init__(self) -> None:
-        rates = {c.rate_hz for c in self.cases}
-        nch = {len(c.channels) for c in self.cases}
-        if len(rates) != 1 or len(nch) != 1:
-            raise ValueError("a batch needs one rate and one channel count")
 
 
 def _plant_arrays(cases: Sequence[Case], model: str, modes: int, elements: int):
@@ -154,7 +137,6 @@ def run_batch(cases: Sequence[Case], duration_s: float, model: str = "amm", mode
         if progress and k % step == 0:
             progress(k / ticks)
     observe(ticks, x, tau, I)  # the final state, with the last torque and accumulators (as run_direct)
-    T = ticks * dt
     out = []
     for i in range(nc):
         settle = lambda last: 0.0 if last < 0 else min(last + 1, ticks) * dt  # noqa: E731
@@ -170,5 +152,4 @@ def run_batch(cases: Sequence[Case], duration_s: float, model: str = "amm", mode
         })
     if progress:
         progress(1.0)
-    del T
     return out
