@@ -78,7 +78,13 @@ def _run_chunk(args):
 
 def run_cases(cases: list[Case], duration_s: float, model: str = "amm", modes: int = 4, workers: int = 2,
               dask_address: str | None = None, chunk: int = 500, progress: Callable[[float], None] | None = None) -> list[dict]:
-    """Batches of equal rate, run on local processes or on a Dask cluster; results in case order."""
+    """Batches of equal rate, run on local processes or on a Dask cluster; results in case order.
+    With the compiled kernel (numba) each batch already uses every core, so locally the batches
+    run one after another in this process instead of in a process pool."""
+    from sim_plant import sweep_jit
+
+    if sweep_jit.kernel is not None and not dask_address:
+        workers, chunk = 1, max(chunk, 5000)
     order: dict[float, list[int]] = {}
     for i, c in enumerate(cases):
         order.setdefault(c.rate_hz, []).append(i)

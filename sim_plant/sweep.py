@@ -58,10 +58,48 @@ def _plant_arrays(cases: Sequence[Case], model: str, modes: int, elements: int):
     return dt, shared, np.array(Ad), np.array(Bd), np.array(C), np.array(D), np.array(tip), np.array(strain0), np.array(M), np.array(K)
 
 
+METRIC_ORDER = ("theta_settle_s", "tip_settle_s", "tip_overshoot_pct", "peak_base_strain", "peak_torque", "final_theta_error",
+                "lyapunov_max_increase")
+
+
 def run_batch(cases: Sequence[Case], duration_s: float, model: str = "amm", modes: int = 4, elements: int = 8,
-              progress: Callable[[float], None] | None = None) -> list[dict]:
-    """Simulate every case for duration_s; returns one metrics dict per case."""
-    cases = list(cases)
+              progress: Callable[[float], None] | None = None, kernel: str = "auto") -> list[dict]:
+    """Simulate every case for duration_s; returns one metrics dict per case.
+
+    kernel: 'jit' (numba, the `fast` extra), 'numpy' (vectorised), or 'auto' (jit if numba is
+    installed).  Both have the firmware's semantics; only the noise streams differ."""
+    from . import sweep_jit
+
+    use_jit = kernel == "jit" or (kernel == "auto" and sweep_jit.kernel is not None)
+    if use_jit:
+        if sweep_jit.kernel is None:
+            raise RuntimeError("kernel='jit' needs numba: pip install 'flexrig[fast]'")
+        return _run_jit(list(cases), duration_s, model, modes, elements, progress)
+    return _run_numpy(list(cases), duration_s, model, modes, elements, progress)
+
+
+def _run_jit(cases, duration_s, model, modes, elements, progress):
+    from .sweep_jit import OUT, kernel
+
+    dt, shared, Ad, Bd, C, D, TIP, S0, M, K = _plant_arrays(cases, model, modes, elements)
+    nc, n2 = len(cases), Ad.shape[1]
+    n = n2 // 2
+    H = np.zeros((nc, n2, n2))
+    H[:, :n, :n], H[:, n:, n:] = K, M
+    f64 = lambda v: np.ascontiguousarray(np.asarray(v, dtype=float))  # noqa: E731
+    kf = f64([[ch.kf for ch in c.channels] for c in cases]).reshape(nc, -1)
+    out = np.zeros((nc, OUT))
+    dead = np.zeros(nc, dtype=np.bool_)
+    ticks = int(round(duration_s * cases[0].rate_hz))
+    kernel(f64(Ad), f64(Bd), f64(C), f64(D).reshape(nc, -1), f64(TIP), f64(S0), H, f64([c.kp for c in cases]), f64([c.kv for c in cases]),
+           kf, f64([c.theta_f for c in cases]), f64([c.torque_limit for c in cases]), f64([c.noise for c in cases]),
+           np.array([c.seed for c in cases], dtype=np.int64), ticks, dt, out, dead)
+    if progress:
+        progress(1.0)
+    return [{**{k: float(v) for k, v in zip(METRIC_ORDER, row)}, "faulted": bool(d)} for row, d in zip(out, dead)]
+
+
+def _run_numpy(cases, duration_s, model, modes, elements, progress):
     dt, shared, Ad, Bd, C, D, TIP, S0, M, K = _plant_arrays(cases, model, modes, elements)
     nc, n2 = len(cases), Ad.shape[1]
     n = n2 // 2
@@ -139,7 +177,9 @@ def run_batch(cases: Sequence[Case], duration_s: float, model: str = "amm", mode
     observe(ticks, x, tau, I)  # the final state, with the last torque and accumulators (as run_direct)
     out = []
     for i in range(nc):
-        settle = lambda last: 0.0 if last < 0 else min(last + 1, ticks) * dt  # noqa: E731
+        def settle(last):
+            return 0.0 if last < 0 else min(last + 1, ticks) * dt
+
         out.append({
             "theta_settle_s": settle(last_out_th[i]),
             "tip_settle_s": settle(last_out_tip[i]),

@@ -19,15 +19,16 @@ def firmware_metrics(c: Case, duration):
     return metrics(run_direct(build_model(c.params), cfg, duration).trajectory)
 
 
+@pytest.mark.parametrize("kernel", ["numpy", "jit"])
 @pytest.mark.parametrize("heterogeneous", [False, True])
-def test_vectorised_kernel_equals_the_firmware_loop(heterogeneous):
+def test_vectorised_kernel_equals_the_firmware_loop(heterogeneous, kernel):
     if heterogeneous:  # different plants and channel kinds: the batched-matrix path
         cases = [Case(params=BeamParams(tip_mass_kg=0.0), channels=(Channel("strain", 0.2, 300.0),), theta_f=-0.3),
                  Case(params=BeamParams(length_m=1.3, damping_ratio=0.02), channels=(Channel("acceleration", 1.3, 1.0),)),
                  Case(params=BeamParams(hub_inertia_kgm2=0.3), kp=30.0, kv=3.0, channels=(Channel("rotation", 1.0, 2000.0),), torque_limit=2.0)]
     else:
         cases = [Case(channels=(Channel("strain", 0.0, kf),)) for kf in (0.0, 200.0, 500.0, 1000.0)]
-    got = run_batch(cases, 3.0)
+    got = run_batch(cases, 3.0, kernel=kernel)
     for c, m in zip(cases, got):
         ref = firmware_metrics(c, 3.0)
         for k in METRIC_KEYS:
@@ -73,3 +74,12 @@ def test_sweep_on_a_local_dask_cluster_on_loopback():
         remote = run_cases(cases, 1.0, dask_address=cluster.scheduler_address, chunk=2)
     local = run_cases(cases, 1.0, workers=1, chunk=2)
     assert remote == local
+
+
+def test_both_kernels_agree_with_noise_statistically():
+    cases = [Case(channels=(Channel("strain", 0.0, 500.0),), noise=0.02, seed=s) for s in range(40)]
+    a = [m["tip_overshoot_pct"] for m in run_batch(cases, 2.0, kernel="numpy")]
+    b = [m["tip_overshoot_pct"] for m in run_batch(cases, 2.0, kernel="jit")]
+    clean = run_batch(cases[:1], 2.0, kernel="jit")[0]["tip_overshoot_pct"]
+    assert abs(sum(a) / 40 - sum(b) / 40) < 0.1 * max(1e-3, clean) + 0.05  # different streams, same distribution
+    assert len(set(b)) > 30  # the noise really varies per case
