@@ -11,13 +11,13 @@ from pathlib import Path
 from typing import Callable
 
 import can
-import numpy as np
 
 from firmware_model import Firmware, Loop, SimulatedClock
 from hal.bus import Port, open_logger
 from hal.codec import Codec
 from hal.firmware_io import FirmwareBus
 from sim_plant import build_model
+from sim_plant.direct import firmware_integrals
 from sim_plant.rig import CanRig
 from sim_plant.trajectory import Trajectory, metrics
 
@@ -114,8 +114,7 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
         if logger is not None:
             logger.stop()
     t, X, tau = canrig.trajectory_arrays()
-    I = np.array([r.integrals for r in fw.records]).reshape(len(fw.records), -1)
-    I = np.vstack([I, I[-1:]]) if len(I) else np.zeros((len(t), 0))
+    I = firmware_integrals(fw, len(t))
     n = min(len(t), len(I))
     g = fw.gains
     tr = Trajectory(canrig.model, t[:n], X[:n], tau[:n], I[:n], g.kp_nm_per_rad, g.kf, fw.theta_f)

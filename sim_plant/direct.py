@@ -151,7 +151,13 @@ def direct_trajectory(rig: DirectRig, fw: Firmware, period: float) -> Trajectory
     t = np.array(rig.t + [rig.t[-1] + period])
     X = np.array(rig.X + [rig.plant.x.copy()])
     tau = np.array(rig.tau + [rig.tau[-1]])
-    I = np.array([r.integrals for r in fw.records])
-    I = np.vstack([I, I[-1:]]) if I.size else np.zeros((len(t), 0))
     g = fw.gains
-    return Trajectory(rig.plant.model, t, X, tau, I, g.kp_nm_per_rad, g.kf, fw.theta_f)
+    return Trajectory(rig.plant.model, t, X, tau, firmware_integrals(fw, len(t)), g.kp_nm_per_rad, g.kf, fw.theta_f)
+
+
+def firmware_integrals(fw: Firmware, n_points: int) -> np.ndarray:
+    """The accumulators the firmware used at each tick, the last repeated for the final state
+    (the trajectories carry one point more than there are ticks)."""
+    I = np.array([r.integrals for r in fw.records]).reshape(len(fw.records), len(fw.gains.channels))
+    I = np.vstack([I, I[-1:]]) if len(I) else np.zeros((0, len(fw.gains.channels)))
+    return I[:n_points]
