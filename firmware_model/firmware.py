@@ -268,9 +268,9 @@ class Firmware:
             self.state = State.RUNNING  # inputs fresh and valid: this tick is the first sample
         out = None
         tau = 0.0
+        n = len(self.gains.channels)
+        f = inp.f if inp is not None and len(inp.f) == n else (math.nan,) * n  # wrong shape: no channel usable
         if self.state is State.RUNNING:
-            n = len(self.gains.channels)
-            f = inp.f if len(inp.f) == n else (math.nan,) * n  # wrong shape: every channel is out of service
             meas = Measurement(inp.theta_rad, inp.thetadot_rad_s, f)
             self.law_state, out = control_step(
                 self.law_state, meas, self.theta_f, self.gains, self.config.limits.torque_limit_nm, period, self.config.accumulation,
@@ -284,26 +284,25 @@ class Firmware:
         self._last_tau = tau
         if inp is not None:
             self._last_theta = inp.theta_rad
-        self._record(t, inp, out, tau)
+        self._record(t, inp, f, out, tau)
         return Command(tau, self.state, self.faults | self.channel_flags)
 
-    def _record(self, t: float, inp: Inputs | None, out: LawOutput | None, tau: float) -> None:
+    def _record(self, t: float, inp: Inputs | None, f: tuple[float, ...], out: LawOutput | None, tau: float) -> None:
         nan = math.nan
-        n = len(self.gains.channels)
         rec = TickRecord(
-                t_s=t,
-                state=int(self.state),
-                faults=int(self.faults | self.channel_flags),
-                theta_rad=inp.theta_rad if inp else nan,
-                thetadot_rad_s=inp.thetadot_rad_s if inp else nan,
-                f=inp.f if inp and len(inp.f) == n else (nan,) * n,
-                integrals=self.law_state.integrals,
-                tau_raw_nm=out.tau_raw_nm if out else 0.0,
-                tau_nm=tau,
-                v_ctrl=out.v_ctrl if out else nan,
-                dt_margin=out.dt_margin if out else nan,
-                setpoint_rad=self.theta_f,
-            )
+            t_s=t,
+            state=int(self.state),
+            faults=int(self.faults | self.channel_flags),
+            theta_rad=inp.theta_rad if inp else nan,
+            thetadot_rad_s=inp.thetadot_rad_s if inp else nan,
+            f=f,
+            integrals=self.law_state.integrals,
+            tau_raw_nm=out.tau_raw_nm if out else 0.0,
+            tau_nm=tau,
+            v_ctrl=out.v_ctrl if out else nan,
+            dt_margin=out.dt_margin if out else nan,
+            setpoint_rad=self.theta_f,
+        )
         self.last_record = rec
         if self.record:
             self.records.append(rec)

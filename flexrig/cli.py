@@ -298,6 +298,17 @@ def cmd_bench(a) -> int:
     return bench_main(a.quick, a.json)
 
 
+def add_node_parser(sub, name: str, help_: str, realtime_help: str, duration_help: str) -> Parser:
+    """The options `flexrig rig` and `flexrig firmware` share: rig file, timing, log, bus."""
+    p = sub.add_parser(name, help=help_)
+    p.add_argument("--rig", help="rig file (TOML)")
+    p.add_argument("--realtime", action="store_true", help=realtime_help)
+    p.add_argument("--duration", type=positive_float, help=duration_help)
+    p.add_argument("--log", help="log file (.log candump, .blf, .asc, ...)")
+    add_bus_arguments(p)
+    return p
+
+
 def build_parser() -> Parser:
     p = Parser(prog="flexrig", description="Strain-feedback control of a flexible arm: plant, firmware, CAN rig.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
@@ -333,23 +344,15 @@ def build_parser() -> Parser:
     add_bus_arguments(s)
     s.set_defaults(func=cmd_sim)
 
-    r = sub.add_parser("rig", help="the virtual rig (motor driver, strain amplifier, accelerometer) as a CAN process")
-    r.add_argument("--rig", help="rig file (TOML)")
-    r.add_argument("--realtime", action="store_true", help="free-running on the wall clock (default: lockstep)")
-    r.add_argument("--duration", type=positive_float, help="stop this many simulated seconds after the drive is enabled")
+    r = add_node_parser(sub, "rig", "the virtual rig (motor driver, strain amplifier, accelerometer) as a CAN process",
+                        "free-running on the wall clock (default: lockstep)", "stop this many simulated seconds after the drive is enabled")
     r.add_argument("--idle-exit", type=positive_float, default=10.0, help="stop after this many wall seconds without commands")
-    r.add_argument("--log", help="log file (.log candump, .blf, .asc, ...)")
     r.add_argument("--summary", help="write the plant's metrics as JSON here on exit")
-    add_bus_arguments(r)
     r.set_defaults(func=cmd_rig)
 
-    f = sub.add_parser("firmware", help="the firmware loop as a CAN process")
-    f.add_argument("--rig", help="rig file (TOML)")
-    f.add_argument("--realtime", action="store_true", help="fixed rate on the wall clock (default: lockstep, paced by the rig)")
-    f.add_argument("--duration", type=positive_float, help="stop this many seconds after entering RUNNING")
-    f.add_argument("--log", help="log file (.log candump, .blf, .asc, ...)")
-    f.add_argument("--telemetry", help="write per-tick telemetry CSV here on exit")
-    add_bus_arguments(f)
+    f = add_node_parser(sub, "firmware", "the firmware loop as a CAN process",
+                        "fixed rate on the wall clock (default: lockstep, paced by the rig)", "stop this many seconds after entering RUNNING")
+    f.add_argument("--telemetry", help="write per-tick telemetry CSV here as it runs")
     f.set_defaults(func=cmd_firmware)
 
     w = sub.add_parser("sweep", help="many closed loops at once (vectorised, the firmware's law on the ZOH plant)")

@@ -94,9 +94,7 @@ def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: 
         loop.run(until=done)
     finally:
         safe_stop(port, clock.now() if not realtime else None)
-        port.close()
-        if port.logger is not None:
-            port.logger.stop()
+        port.close(stop_logger=True)
         if stream is not None:
             stream.close()
     return {"final_state": fw.state.name, "faults": int(fw.faults), "ticks": loop.stats.ticks, "overruns": loop.stats.overruns,
@@ -153,9 +151,7 @@ def run_rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float
                     if canrig.k % flush_every == 0:
                         flush_logger(port.logger)
     finally:
-        port.close()
-        if port.logger is not None:
-            port.logger.stop()
+        port.close(stop_logger=True)
     out = rig_summary(canrig, rig, enabled_at[0] if enabled_at else 0.0)
     out.update(frame_counts({"rig": port}))
     if summary_path:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 import time
-from typing import Callable, Iterator
+from typing import Iterator
 
 import can
 import can.cli
@@ -87,9 +87,11 @@ class Port:
         return self.send_raw(fid, payload, t)
 
     def send_raw(self, fid: int, payload: bytes, t: float | None = None) -> bool:
-        """Send bytes as they are (already encoded, or deliberately malformed by a fault injector).  Bus errors (buffer full, bus-off, interface gone) are retried
-        `send_retries` times at once (a full buffer usually drains within a frame time), then
-        reported as False and counted; never raised.  What to do next is the caller's policy."""
+        """Send bytes as they are (already encoded, or deliberately malformed by a fault injector).
+
+        Bus errors (buffer full, bus-off, interface gone) are retried `send_retries` times at once
+        (a full buffer usually drains within a frame time), then reported as False and counted;
+        never raised.  What to do next is the caller's policy."""
         msg = can.Message(arbitration_id=fid, data=payload, is_extended_id=False, is_rx=False, timestamp=time.time() if t is None else t,
                           channel=self.channel_name)
         for _ in range(1 + self.send_retries):
@@ -105,21 +107,20 @@ class Port:
             self.logger.on_message_received(msg)
         return True
 
+    def _recv_one(self, timeout: float) -> can.Message | None:
+        """One frame from the Notifier's buffer or the bus; a receive error is counted, not raised."""
+        if self._reader is not None:
+            return self._reader.get_message(timeout)
+        try:
+            return self.bus.recv(timeout)
+        except (can.CanError, OSError, ValueError):
+            self.recv_errors += 1
+            return None
+
     def _raw(self) -> Iterator[can.Message]:
         yield from self._pending
         self._pending.clear()
-        if self._reader is not None:
-            while (m := self._reader.get_message(0.0)) is not None:
-                yield m
-            return
-        while True:
-            try:
-                m = self.bus.recv(0.0)
-            except (can.CanError, OSError, ValueError):
-                self.recv_errors += 1
-                return
-            if m is None:
-                return
+        while (m := self._recv_one(0.0)) is not None:
             yield m
 
     def poll(self, t: float | None = None) -> Iterator[tuple[str, dict]]:
@@ -139,22 +140,19 @@ class Port:
         """Block until a frame is pending (or timeout s pass); True if one is."""
         if self._pending:
             return True
-        if self._reader is not None:
-            m = self._reader.get_message(timeout)
-        else:
-            try:
-                m = self.bus.recv(timeout)
-            except (can.CanError, OSError):
-                m = None
+        m = self._recv_one(timeout)
         if m is None:
             return False
         self._pending.append(m)
         return True
 
-    def close(self) -> None:
+    def close(self, stop_logger: bool = False) -> None:
+        """Stop receiving; with stop_logger, also flush and close the logger this port owns."""
         if self._notifier is not None:
             self._notifier.stop()
             self._notifier = None
+        if stop_logger and self.logger is not None:
+            self.logger.stop()
 
 
 class Schedule:
@@ -176,5 +174,3 @@ class Schedule:
                     self.due[n] += cyc
         return out
 
-
-Clock = Callable[[], float]

@@ -50,8 +50,9 @@ class FirmwareBus:
             if all(self.sensors[n].updates > before[n] for n in needed):
                 return True
             remaining = deadline - time.monotonic()
-            if remaining <= 0 or not self.port.wait(min(remaining, 0.05)) and time.monotonic() >= deadline:
+            if remaining <= 0:
                 return False
+            self.port.wait(min(remaining, 0.05))
 
     def read(self, t: float, period: float) -> Inputs:
         self._ingest(t)
