@@ -78,12 +78,13 @@ class Gains:
 class Limits:
     """Actuator and joint limits enforced by the firmware."""
 
-    torque_limit_nm: float = 10.0
+    torque_limit_nm: float | None = 10.0  # None: not set, and the firmware refuses to arm
     theta_min_rad: float = -3.2
     theta_max_rad: float = 3.2
 
     def __post_init__(self) -> None:
-        _positive("torque_limit_nm", self.torque_limit_nm, "N m")
+        if self.torque_limit_nm is not None:
+            _positive("torque_limit_nm", self.torque_limit_nm, "N m")
         _finite("theta_min_rad", self.theta_min_rad, "rad")
         _finite("theta_max_rad", self.theta_max_rad, "rad")
         if not self.theta_min_rad < self.theta_max_rad:
@@ -110,12 +111,14 @@ class FirmwareConfig:
     overrun_fault_count: int = 10  # this many consecutive overruns latch OVERRUN
     channel_fade_s: float = 0.05  # a lost channel's last term fades to zero over this time
     channel_recover_s: float = 0.2  # a lost channel returns after being healthy this long
+    driver_ready_timeout_s: float = 1.0  # after arming, the driver must be ready (closed loop) within this
 
     def __post_init__(self) -> None:
         _positive("rate_hz", self.rate_hz, "Hz")
         _positive("max_input_age_s", self.max_input_age_s, "s")
         _positive("channel_fade_s", self.channel_fade_s, "s")
         _positive("channel_recover_s", self.channel_recover_s, "s")
+        _positive("driver_ready_timeout_s", self.driver_ready_timeout_s, "s")
         if self.accumulation not in ACCUMULATIONS:
             raise ConfigError(f"accumulation must be one of {', '.join(ACCUMULATIONS)}, got {self.accumulation!r}")
         if isinstance(self.overrun_fault_count, bool) or not isinstance(self.overrun_fault_count, int) or self.overrun_fault_count < 1:

@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 from enum import IntEnum
 
 from .config import ConfigError, FirmwareConfig, Gains
-from .faults import LATCHING, Fault
+from .faults import LATCHING, Fault, describe
 from .law import LawOutput, LawState, Measurement, control_step
 from .states import Event, State, next_state
 from .telemetry import TickRecord
@@ -28,6 +28,7 @@ class Inputs:
     driver_fault: bool = False  # the motor driver reports a fault or a tripped watchdog
     f_valid: tuple[bool, ...] = ()  # each channel's device reports its sample good (empty: all good)
     bus_fault: bool = False  # the bus has failed to carry the command (hal's retry policy exhausted)
+    driver_ready: bool = True  # the driver is in the state that applies torque (ODrive: closed-loop control)
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,6 +74,7 @@ class CommandResult(IntEnum):
     REJECTED_STATE = 1  # not allowed in the current state
     REJECTED_VALUE = 2  # value invalid (out of limits, non-finite, ...)
     REJECTED_CAUSE_PRESENT = 3  # reset refused: the fault's cause is still there
+    REJECTED_NOT_READY = 4  # arm refused: an input is stale or invalid, the driver reports an error or is not ready, or no torque limit
 
 
 class Firmware:
@@ -97,6 +99,9 @@ class Firmware:
         self.channel_flags = Fault.NONE  # CHANNEL_FLAGS now (not latched)
         self._last_theta = math.nan
         self._last_tau = 0.0
+        self._ticked = False
+        self._armed_at: float | None = None  # loop time of the first tick in ARMED
+        self.refusal = ""  # why the last arm request was refused ('' if it was not)
 
     # ---- operator requests (between ticks) ------------------------------------------------
     def boot(self) -> None:
@@ -118,7 +123,30 @@ class Firmware:
         return result
 
     def arm(self) -> CommandResult:
+        """IDLE -> ARMED, verified on the next tick (the inputs of that tick must be fresh and
+        valid and the driver ready within driver_ready_timeout_s, else back to IDLE refused).
+        Refused at once when no torque limit is configured or the last tick showed a problem."""
+        if self.state is not State.IDLE:
+            return self._answer(CommandResult.REJECTED_STATE)
+        reason = self.arm_problem()
+        if reason:
+            return self._refuse(reason)
+        self.refusal = ""
+        self._armed_at = None
         return self._event(Event.ARM)
+
+    def arm_problem(self) -> str:
+        """Why arming would be refused now ('' if it would not), from the last tick's inputs."""
+        if self.config.limits.torque_limit_nm is None:
+            return "no torque limit is set (torque_limit_nm in the rig file, or --torque-cap)"
+        if not self._ticked:
+            return ""  # nothing read yet: the first tick in ARMED decides
+        bad = (self.active_causes & LATCHING) | (self.channel_flags & ~Fault.DEGRADED)
+        return "; ".join(describe(bad)) if bad else ""
+
+    def _refuse(self, reason: str) -> CommandResult:
+        self.refusal = reason
+        return self._answer(CommandResult.REJECTED_NOT_READY)
 
     def disarm(self) -> CommandResult:
         return self._event(Event.DISARM)
@@ -128,9 +156,15 @@ class Firmware:
         return self._event(Event.ESTOP)
 
     def reset(self) -> CommandResult:
+        """FAULT/ESTOP -> IDLE once the causes are gone.  A reset is also the request that clears
+        the driver's own errors (the hal forwards every accepted reset to the driver), so a
+        driver fault does not block it, and it is accepted in IDLE while the driver reports one."""
+        clearable = Fault.DRIVER_FAULT
+        if self.state is State.IDLE and self.active_causes & clearable:
+            return self._answer(CommandResult.ACCEPTED)
         if self.state not in (State.FAULT, State.ESTOP):
             return self._answer(CommandResult.REJECTED_STATE)
-        if self.faults & self.active_causes & LATCHING:  # a latched fault whose cause is still there
+        if self.faults & self.active_causes & LATCHING & ~clearable:  # a latched fault whose cause is still there
             return self._answer(CommandResult.REJECTED_CAUSE_PRESENT)
         self.faults = Fault.NONE
         return self._event(Event.RESET)
@@ -261,11 +295,13 @@ class Firmware:
         self.active_causes = causes
         fade = self._channel_health(t, problems)
         self.boot()
-        live = self.state in (State.ARMED, State.RUNNING)
-        if causes & LATCHING and live:
-            self._fault(causes & LATCHING)
+        self._ticked = True
         if self.state is State.ARMED:
-            self.state = State.RUNNING  # inputs fresh and valid: this tick is the first sample
+            self._verify_arming(t, inp, causes)
+        if causes & LATCHING and self.state is State.RUNNING:
+            self._fault(causes & LATCHING)
+        elif self.state is State.RUNNING and inp is not None and not inp.driver_ready:
+            self._fault(Fault.DRIVER_FAULT)  # the driver left the torque-applying state on its own
         out = None
         tau = 0.0
         n = len(self.gains.channels)
@@ -286,6 +322,22 @@ class Firmware:
             self._last_theta = inp.theta_rad
         self._record(t, inp, f, out, tau)
         return Command(tau, self.state, self.faults | self.channel_flags)
+
+    def _verify_arming(self, t: float, inp: Inputs | None, causes: Fault) -> None:
+        """ARMED -> RUNNING when this tick's inputs are good and the driver is ready; -> IDLE
+        (refused, nothing latched) when an input is bad or the driver is not ready in time."""
+        bad = (causes & LATCHING) | (self.channel_flags & ~Fault.DEGRADED)
+        if bad:
+            self.state = next_state(self.state, Event.DISARM)
+            self._refuse("; ".join(describe(bad)))
+            return
+        if self._armed_at is None:
+            self._armed_at = t
+        if inp.driver_ready:
+            self.state = next_state(self.state, Event.READY)  # this tick is the first sample
+        elif t - self._armed_at >= self.config.driver_ready_timeout_s - 1e-12:
+            self.state = next_state(self.state, Event.DISARM)
+            self._refuse(f"the driver did not become ready within driver_ready_timeout_s = {self.config.driver_ready_timeout_s} s")
 
     def _record(self, t: float, inp: Inputs | None, f: tuple[float, ...], out: LawOutput | None, tau: float) -> None:
         nan = math.nan

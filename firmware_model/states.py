@@ -2,7 +2,9 @@
 
     BOOT    --(first tick, config valid)-->      IDLE
     IDLE    --arm-->                             ARMED    (accumulators reset)
-    ARMED   --(tick with fresh, valid inputs)--> RUNNING
+    ARMED   --(tick with fresh, valid inputs and the driver ready)--> RUNNING
+    ARMED   --(a bad input, or the driver not ready within driver_ready_timeout_s)--> IDLE
+                                                 (the arm request is refused: REJECTED_NOT_READY)
     ARMED, RUNNING --disarm-->                   IDLE
     any     --estop-->                           ESTOP    (latched)
     BOOT, IDLE, ARMED, RUNNING --latching fault--> FAULT  (latched)

@@ -159,7 +159,7 @@ def bench_realtime(seconds: float) -> dict:
         op_codec = Codec()
         op = Port(op_bus, op_codec, op_codec.messages_for("OPERATOR"))
         deadline = time.monotonic() + 30
-        while hw.sensors["MotorFeedback"].updates == 0:  # wait for the rig
+        while hw.driver.sensors["MotorFeedback"].updates == 0:  # wait for the rig
             hw.read(0.0, 1e-3)
             if time.monotonic() > deadline:
                 raise RuntimeError("the rig process did not start publishing")
@@ -180,7 +180,7 @@ def bench_realtime(seconds: float) -> dict:
             loop.run(ticks=ticks)
             fw_err, _ = _period_stats(np.array(loop.stats.period_err_s), 1e-3)
             fw_missed = loop.stats.overruns
-        theta = hw.sensors["MotorFeedback"].get("EncoderAngle")
+        theta = hw.driver.sensors["MotorFeedback"].get("EncoderAngle")
         for p_ in (fw_port, op):
             p_.close()
         bus.shutdown()

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from firmware_model import Channel, ConfigError, Gains
 from hal.bus import BusError, add_bus_arguments, open_bus
+from hal.drivers import PROFILES, DriverSetupError
 from sim_plant import BeamParams, ParameterError
 from sim_plant.injection import KINDS, InjectionError, parse_injection
 
@@ -123,7 +124,7 @@ def rig_from_args(a):
 
     from .rigfile import load_rig, validate
 
-    rig = load_rig(a.rig)
+    rig = load_rig(a.rig, driver_overrides(a))
     names = {"length": "length_m", "EI": "flexural_rigidity_nm2", "rho": "linear_density_kg_per_m", "hub_inertia": "hub_inertia_kgm2",
              "tip_mass": "tip_mass_kg", "damping": "damping_ratio"}
     plant = {names[k]: getattr(a, k) for k in names if getattr(a, k, None) is not None}
@@ -165,6 +166,8 @@ def cmd_sim(a) -> int:
 
     rig = rig_from_args(a)
     injections = tuple(parse_injection(f) for f in a.fault)
+    if a.direct and a.driver is not None:
+        raise UsageError("--driver chooses the CAN rig's motor driver protocol; --direct has no bus")
     if a.direct and injections:
         raise UsageError("--fault acts on the CAN rig's devices and frames; it cannot be combined with --direct")
     if a.direct:
@@ -194,7 +197,10 @@ def cmd_sim(a) -> int:
     run = run_embedded(rig, rig.run.duration_s, log_path=out / "can.log", progress=None if a.json else progress_bar(),
                        bus_factory=factory, injections=injections)
     summ = summary(run.trajectory, run.loop, rig.run.rate_hz, frame_counts(run.ports))
-    load = bus_load(run.ports["firmware"].codec, getattr(a, "bitrate", None) or rig.bus.bitrate)
+    from hal.drivers import profile_class
+
+    load = bus_load(run.ports["firmware"].codec, getattr(a, "bitrate", None) or rig.bus.bitrate,
+                    exclude=profile_class(rig.driver.profile).replaces)
     summ.update(faults={"injected": [i.as_dict() for i in injections], "detected": fault_timeline(run.firmware)})
     summ.update(final_state=run.firmware.state.name, bitrate=getattr(a, "bitrate", None) or rig.bus.bitrate,
                 bus_load_pct=round(load["percent"], 2), wall_s=round(run.wall_s, 3), out_dir=str(out))
@@ -214,11 +220,33 @@ def fresh_out_dir() -> Path:
 
 
 # ---- rig / firmware / ctl ---------------------------------------------------------------------
+def driver_overrides(a) -> dict:
+    out = {}
+    if getattr(a, "driver", None) is not None:
+        out["profile"] = a.driver
+    if getattr(a, "node_id", None) is not None:
+        out["node_id"] = a.node_id
+    return out
+
+
+def apply_torque_cap(rig, cap: float | None):
+    """A first run's lower torque cap: it may lower the configured limit (or set an unset one),
+    never raise it."""
+    from dataclasses import replace
+
+    if cap is None:
+        return rig
+    lim = rig.firmware.limits.torque_limit_nm
+    if lim is not None and cap > lim:
+        raise UsageError(f"--torque-cap {cap} N m is above the configured torque_limit_nm {lim} N m; it can only lower it")
+    return replace(rig, firmware=replace(rig.firmware, limits=replace(rig.firmware.limits, torque_limit_nm=cap)))
+
+
 def cmd_rig(a) -> int:
     from .nodes import run_rig_process
     from .rigfile import load_rig
 
-    rig = load_rig(a.rig)
+    rig = load_rig(a.rig, driver_overrides(a))
     bus = open_bus(a)
     try:
         out = run_rig_process(rig, bus, a.realtime, a.duration, a.log, a.summary, a.idle_exit)
@@ -229,12 +257,16 @@ def cmd_rig(a) -> int:
 
 
 def cmd_firmware(a) -> int:
-    from .nodes import run_firmware_process
+    from .nodes import dry_run, run_firmware_process
     from .rigfile import load_rig
 
-    rig = load_rig(a.rig)
+    rig = apply_torque_cap(load_rig(a.rig, driver_overrides(a), deploy=True), a.torque_cap)
     bus = open_bus(a)
     try:
+        if a.dry_run:
+            ok, report = dry_run(rig, bus, a.listen, a.log)
+            print(json.dumps(report) if a.json else report["text"])
+            return 0 if ok else 1
         out = run_firmware_process(rig, bus, a.realtime, a.duration, a.log, a.telemetry)
     finally:
         bus.shutdown()
@@ -305,6 +337,8 @@ def add_node_parser(sub, name: str, help_: str, realtime_help: str, duration_hel
     p.add_argument("--realtime", action="store_true", help=realtime_help)
     p.add_argument("--duration", type=positive_float, help=duration_help)
     p.add_argument("--log", help="log file (.log candump, .blf, .asc, ...)")
+    p.add_argument("--driver", choices=sorted(PROFILES), help="motor driver protocol (default: the rig file's, else flexrig)")
+    p.add_argument("--node-id", type=count(0, 62), help="the driver's CAN node ID (odrive; default 3)")
     add_bus_arguments(p)
     return p
 
@@ -337,6 +371,8 @@ def build_parser() -> Parser:
     s.add_argument("--duration", type=positive_float, help="simulated seconds (default 10)")
     s.add_argument("--torque-limit", type=finite_float, help="N m (default 10)")
     s.add_argument("--accumulation", choices=["increment", "rectangular"])
+    s.add_argument("--driver", choices=sorted(PROFILES), help="motor driver protocol of the simulated rig (default flexrig)")
+    s.add_argument("--node-id", type=count(0, 62), help="the driver's CAN node ID (odrive; default 3)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.add_argument("--fault", action="append", default=[], metavar="KIND@S[:D]",
                    help="inject a fault at S seconds (for D seconds); repeatable. KIND: " + ", ".join(sorted(KINDS)))
@@ -353,6 +389,10 @@ def build_parser() -> Parser:
     f = add_node_parser(sub, "firmware", "the firmware loop as a CAN process",
                         "fixed rate on the wall clock (default: lockstep, paced by the rig)", "stop this many seconds after entering RUNNING")
     f.add_argument("--telemetry", help="write per-tick telemetry CSV here as it runs")
+    f.add_argument("--torque-cap", type=positive_float, metavar="NM", help="a lower torque limit for a first run (N m, hub side)")
+    f.add_argument("--dry-run", action="store_true", help="listen only: report every device's feedback, rate and age; send nothing")
+    f.add_argument("--listen", type=positive_float, default=2.0, help="seconds the dry run listens (default 2)")
+    f.add_argument("--json", action="store_true", help="dry run: print the report as JSON")
     f.set_defaults(func=cmd_firmware)
 
     w = sub.add_parser("sweep", help="many closed loops at once (vectorised, the firmware's law on the ZOH plant)")
@@ -397,7 +437,7 @@ def main(argv: list[str] | None = None) -> int:
     a = parser.parse_args(argv)
     try:
         return a.func(a)
-    except (UsageError, ConfigError, ParameterError, RigFileError, BusError, InjectionError, SweepError) as e:
+    except (UsageError, ConfigError, ParameterError, RigFileError, BusError, InjectionError, SweepError, DriverSetupError) as e:
         print(f"flexrig {a.command}: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import signal
+import sys
 import time
 from pathlib import Path
 
@@ -18,13 +19,12 @@ import numpy as np
 from firmware_model import Loop, RealTimeClock, SimulatedClock, State
 from firmware_model.telemetry import TelemetryStream
 from hal.bus import Port, flush_logger, open_logger
-from hal.codec import Codec
 from hal.firmware_io import FirmwareBus
 from sim_plant.rig import CanRig
 from sim_plant.trajectory import METRIC_KEYS, Trajectory, metrics
 
 from .rigfile import Rig
-from .simrun import check_torque_range, frame_counts, make_firmware, make_rig
+from .simrun import check_torque_range, frame_counts, make_firmware, make_rig, rig_node
 
 
 class Stop:
@@ -51,8 +51,8 @@ class PacedClock(SimulatedClock):
         self.hw.wait_fresh(self.t, self.timeout_s)
 
 
-def _port(bus: can.BusABC, node: str, log: str | None, threaded: bool) -> Port:
-    codec = Codec()
+def _port(bus: can.BusABC, rig: Rig, node: str, log: str | None, threaded: bool) -> Port:
+    codec = rig.codec()
     logger = open_logger(log) if log else None
     return Port(bus, codec, codec.messages_for(node), logger, threaded=threaded, channel_name=log_channel(bus))
 
@@ -65,7 +65,7 @@ def log_channel(bus: can.BusABC) -> str:
 
 def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
                          telemetry: str | None, pace_timeout_s: float = 0.5) -> dict:
-    port = _port(bus, "FIRMWARE", log, realtime)
+    port = _port(bus, rig, "FIRMWARE", log, realtime)
     check_torque_range(rig, port.codec)
     fw, hw = make_firmware(port, rig)
     fw.record = False  # a process may run for hours: stream telemetry, keep nothing per tick
@@ -74,11 +74,21 @@ def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: 
     flush_every = max(1, int(rig.run.rate_hz))
     loop = Loop(fw, hw, clock, rig.run.rate_hz, keep=10_000)
 
-    def after_tick() -> None:
+    def tick_io() -> None:
         if stream is not None:
             stream.write(fw.last_record, loop.stats.last())
         if loop.stats.ticks % flush_every == 0:
             flush_logger(port.logger)  # at least once a second of loop time
+
+    refused = [""]
+
+    def after_tick() -> None:
+        tick_io()
+        if fw.refusal != refused[0]:  # say why an arm request was refused, once per new reason
+            refused[0] = fw.refusal
+            if fw.refusal:
+                detail = hw.driver.problem(clock.now())
+                print(f"flexrig firmware: arm refused: {fw.refusal}" + (f" ({detail})" if detail else ""), file=sys.stderr, flush=True)
 
     loop.after_tick = after_tick
     stop = Stop()
@@ -93,7 +103,7 @@ def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: 
     try:
         loop.run(until=done)
     finally:
-        safe_stop(port, clock.now() if not realtime else None)
+        hw.driver.safe_stop(port, clock.now() if not realtime else None)
         port.close(stop_logger=True)
         if stream is not None:
             stream.close()
@@ -101,15 +111,9 @@ def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: 
             "theta_rad": th if math.isfinite(th := fw.status().theta_rad) else None, **frame_counts({"firmware": port})}
 
 
-def safe_stop(port: Port, t: float | None) -> None:
-    """Zero torque with the drive disabled, sent a few times so a lossy bus still carries one."""
-    for _ in range(3):
-        port.send("TorqueCommand", {"TorqueCmd": 0.0, "DriveEnable": 0}, t)
-
-
 def run_rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
                     summary_path: str | None, idle_exit_s: float = 10.0) -> dict:
-    port = _port(bus, "HUB_DRIVER", log, realtime)
+    port = _port(bus, rig, rig_node(rig), log, realtime)
     canrig = make_rig(port, rig)
     flush_every = max(1, int(rig.run.rate_hz))
     stop = Stop()
@@ -172,3 +176,71 @@ def rig_summary(canrig: CanRig, rig: Rig, t_start: float) -> dict:
     m["lyapunov_max_increase"] = None
     m.update(steps=int(canrig.k), final_theta_rad=float(tr.theta[-1]), driver_status=int(canrig.driver.status))
     return m
+
+
+def dry_run(rig: Rig, bus: can.BusABC, listen_s: float, log: str | None = None) -> tuple[bool, dict]:
+    """Bring-up check: listen for listen_s seconds and report, per message the firmware needs
+    (the driver profile's feedback and each channel's device) and any other it hears, the count,
+    measured rate against the DBC cycle time, age and the last decoded value in firmware units.
+    Sends nothing.  ok is False when a required message is missing, stale or too slow."""
+    port = _port(bus, rig, "FIRMWARE", log, threaded=False)
+    try:
+        _, hw = make_firmware(port, rig)
+        drv = hw.driver
+        required = list(drv.feedback) + sorted({c.message for c in hw.channels})
+        seen: dict[str, dict] = {}
+        t0 = time.monotonic()
+        while (now := time.monotonic()) - t0 < listen_s:
+            port.wait(min(0.05, max(0.0, listen_s - (now - t0))))
+            t = time.monotonic() - t0
+            for name, values in port.poll(t):
+                drv.ingest(name, values, t)
+                d = seen.setdefault(name, {"count": 0, "first_s": t})
+                d.update(count=d["count"] + 1, last_s=t, values=values)
+        t_end = time.monotonic() - t0
+        rows, ok = [], True
+        for name in required + sorted(set(seen) - set(required)):
+            spec = port.codec.spec(name)
+            d = seen.get(name)
+            row = {"message": name, "id": f"{spec.frame_id:#05x}", "required": name in required,
+                   "expected_hz": round(1.0 / spec.cycle_s, 3) if spec.cycle_s else None}
+            if d is None:
+                row.update(status="MISSING", count=0)
+            else:
+                span = d["last_s"] - d["first_s"]
+                rate = (d["count"] - 1) / span if d["count"] > 1 and span > 0 else None
+                age = t_end - d["last_s"]
+                stale = spec.cycle_s is not None and age > max(3 * spec.cycle_s, 0.05)
+                slow = spec.cycle_s is not None and (rate is None or rate < 0.5 / spec.cycle_s)
+                row.update(status="STALE" if stale else "SLOW" if slow else "OK", count=d["count"],
+                           rate_hz=round(rate, 1) if rate else None, age_ms=round(age * 1e3, 1), value=_describe(drv, name, d["values"]))
+            if row["required"] and row["status"] != "OK":
+                ok = False
+            rows.append(row)
+        problem = drv.problem(t_end)
+        lines = [f"flexrig firmware --dry-run: listened {t_end:.1f} s as the firmware (driver {drv.name}"
+                 + (f", node {rig.driver.node_id}" if drv.name != "flexrig" else "") + "); sent nothing"]
+        lines.append(f"{'message':24s} {'id':6s} {'status':8s} {'count':>6s} {'rate Hz':>9s} {'want Hz':>8s} {'age ms':>8s}  last value")
+        for r in rows:
+            lines.append(f"{r['message']:24s} {r['id']:6s} {r['status'] + ('' if r['required'] else '*'):8s} {r['count']:6d} "
+                         f"{_num(r.get('rate_hz')):>9s} {_num(r['expected_hz']):>8s} {_num(r.get('age_ms')):>8s}  {r.get('value', '')}")
+        lines.append("(* not needed by this rig's firmware)")
+        if problem:
+            lines.append(f"driver: {problem}")
+        bad = [r["message"] for r in rows if r["required"] and r["status"] != "OK"]
+        lines.append("ready to arm: " + ("yes" if ok and not problem else "no" + (f" ({', '.join(bad)} not OK)" if bad else "")))
+        ok = ok and not problem
+        return ok, {"ok": ok, "listened_s": round(t_end, 3), "driver": drv.name, "driver_problem": problem, "messages": rows,
+                    "frames_sent": port.sent, "text": "\n".join(lines)}
+    finally:
+        port.close(stop_logger=True)
+
+
+def _num(v) -> str:
+    return "-" if v is None else f"{v:g}"
+
+
+def _describe(drv, name: str, values: dict) -> str:
+    if name in drv.feedback:
+        return drv.describe(name, values)
+    return "  ".join(f"{k} {v:g}" if isinstance(v, (int, float)) else f"{k} {v}" for k, v in values.items() if k not in ("CRC", "AliveCounter"))

@@ -10,6 +10,7 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 from firmware_model import Channel, ConfigError, FirmwareConfig, Gains, Limits
+from hal.drivers import PROFILES, DriverSetup, DriverSetupError, Mounting, codec_for
 from hal.ports import ChannelSource
 from sim_plant import BeamParams, ParameterError
 from sim_plant.rig import AccelConfig, DriverConfig, GaugeConfig
@@ -47,10 +48,18 @@ class Rig:
     run: RunConfig = RunConfig()
     firmware: FirmwareConfig = FirmwareConfig()
     driver: DriverConfig = DriverConfig()
+    mounting: Mounting = Mounting()
     strain_gauges: tuple[GaugeConfig, ...] = (GaugeConfig(),)
     accelerometer: AccelConfig = AccelConfig()
     bus: BusConfig = BusConfig()
     source: str = "<defaults>"
+
+    def driver_setup(self) -> DriverSetup:
+        return DriverSetup(self.driver.profile, self.driver.node_id, self.mounting)
+
+    def codec(self):
+        """A node's codec for this rig: flexrig.dbc plus the driver profile's DBC at its IDs."""
+        return codec_for(self.driver_setup())
 
     def channel_sources(self) -> list[ChannelSource]:
         """Map each firmware channel to the device that measures it (the rig's wiring)."""
@@ -100,7 +109,7 @@ FIRMWARE_KEYS = {"kp_nm_per_rad", "kv_nms_per_rad", "theta_f_rad", "torque_limit
                  "accumulation", "max_input_age_s", "overrun_fault_count", "channels"}
 
 
-def _firmware(data: dict, rate_hz: float, where: str) -> FirmwareConfig:
+def _firmware(data: dict, rate_hz: float, where: str, limit_required: bool = False) -> FirmwareConfig:
     if not isinstance(data, dict):
         raise RigFileError(f"{where} must be a table")
     unknown = sorted(set(data) - FIRMWARE_KEYS)
@@ -111,7 +120,9 @@ def _firmware(data: dict, rate_hz: float, where: str) -> FirmwareConfig:
     try:
         channels = d.gains.channels if chans is None else tuple(_table(Channel, c, f"{where}.channels[{i}]") for i, c in enumerate(chans))
         gains = Gains(data.get("kp_nm_per_rad", d.gains.kp_nm_per_rad), data.get("kv_nms_per_rad", d.gains.kv_nms_per_rad), channels)
-        limits = Limits(data.get("torque_limit_nm", d.limits.torque_limit_nm), data.get("theta_min_rad", d.limits.theta_min_rad),
+        # a vendor driver moves real hardware: no default torque limit (unset, the firmware refuses to arm)
+        default_limit = None if limit_required else d.limits.torque_limit_nm
+        limits = Limits(data.get("torque_limit_nm", default_limit), data.get("theta_min_rad", d.limits.theta_min_rad),
                         data.get("theta_max_rad", d.limits.theta_max_rad))
         return FirmwareConfig(rate_hz=rate_hz, gains=gains, limits=limits, theta_f_rad=data.get("theta_f_rad", d.theta_f_rad),
                               accumulation=data.get("accumulation", d.accumulation),
@@ -121,23 +132,33 @@ def _firmware(data: dict, rate_hz: float, where: str) -> FirmwareConfig:
         raise RigFileError(f"{where}: {e}") from None
 
 
-TOP = {"plant", "model", "run", "firmware", "driver", "strain_gauges", "accelerometer", "bus"}
+TOP = {"plant", "model", "run", "firmware", "driver", "mounting", "strain_gauges", "accelerometer", "bus"}
 
 
-def load_rig(path: str | Path | None) -> Rig:
+def load_rig(path: str | Path | None, driver: dict | None = None, deploy: bool = False) -> Rig:
+    """The rig file (None: the defaults), with `driver` overriding keys of its [driver] table.
+
+    deploy: the firmware will drive hardware through a vendor driver, so the torque limit has no
+    default there (unset, the firmware refuses to arm); a simulation keeps the 10 N m default."""
     if path is None:
-        return validate(Rig())
-    p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text())
-    except OSError as e:
-        raise RigFileError(f"cannot read rig file {p}: {e.strerror}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise RigFileError(f"rig file {p} is not valid TOML: {e}") from None
-    return rig_from_dict(data, str(p))
+        data, source = {}, "<defaults>"
+    else:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text())
+        except OSError as e:
+            raise RigFileError(f"cannot read rig file {p}: {e.strerror}") from None
+        except tomllib.TOMLDecodeError as e:
+            raise RigFileError(f"rig file {p} is not valid TOML: {e}") from None
+        source = str(p)
+    if driver:
+        if not isinstance(data.get("driver", {}), dict):
+            raise RigFileError(f"{source} [driver] must be a table")
+        data = {**data, "driver": {**data.get("driver", {}), **driver}}
+    return rig_from_dict(data, source, deploy)
 
 
-def rig_from_dict(data: dict, source: str = "<dict>") -> Rig:
+def rig_from_dict(data: dict, source: str = "<dict>", deploy: bool = False) -> Rig:
     unknown = sorted(set(data) - TOP)
     if unknown:
         raise RigFileError(f"{source}: unknown table(s) {', '.join(unknown)} (known: {', '.join(sorted(TOP))})")
@@ -147,12 +168,21 @@ def rig_from_dict(data: dict, source: str = "<dict>") -> Rig:
         raise RigFileError(f"{source} [plant]: {e}") from None
     run = _table(RunConfig, data.get("run", {}), f"{source} [run]")
     gauges = data.get("strain_gauges")
+    driver = _table(DriverConfig, data.get("driver", {}), f"{source} [driver]")
+    mounting = data.get("mounting", {})
+    if not isinstance(mounting, dict):
+        raise RigFileError(f"{source} [mounting] must be a table")
+    try:
+        mounting = _table(Mounting, mounting, f"{source} [mounting]")
+    except DriverSetupError as e:
+        raise RigFileError(f"{source} [mounting]: {e}") from None
     rig = Rig(
         plant=plant,
         model=_table(ModelConfig, data.get("model", {}), f"{source} [model]"),
         run=run,
-        firmware=_firmware(data.get("firmware", {}), run.rate_hz, f"{source} [firmware]"),
-        driver=_table(DriverConfig, data.get("driver", {}), f"{source} [driver]"),
+        firmware=_firmware(data.get("firmware", {}), run.rate_hz, f"{source} [firmware]", limit_required=deploy and driver.profile != "flexrig"),
+        driver=driver,
+        mounting=mounting,
         strain_gauges=Rig.strain_gauges if gauges is None else tuple(_table(GaugeConfig, g, f"{source} [[strain_gauges]][{i}]") for i, g in enumerate(gauges)),
         accelerometer=_table(AccelConfig, data.get("accelerometer", {}), f"{source} [accelerometer]"),
         bus=_table(BusConfig, data.get("bus", {}), f"{source} [bus]"),
@@ -172,7 +202,20 @@ def validate(rig: Rig) -> Rig:
     _check_positive(f"{s} [run]", rig.run, ["rate_hz", "duration_s"])
     if rig.run.mode not in ("lockstep", "realtime"):
         raise RigFileError(f"{s} [run].mode must be 'lockstep' or 'realtime', got {rig.run.mode!r}")
-    _check_positive(f"{s} [driver]", rig.driver, ["torque_limit_nm", "watchdog_s"])
+    _check_positive(f"{s} [driver]", rig.driver, ["torque_limit_nm"])
+    d = rig.driver
+    if isinstance(d.watchdog_s, bool) or not isinstance(d.watchdog_s, (int, float)) or not (math.isfinite(d.watchdog_s) and d.watchdog_s >= 0):
+        raise RigFileError(f"{s} [driver].watchdog_s must be a finite number >= 0 s, got {d.watchdog_s!r}")
+    if d.profile not in PROFILES:
+        raise RigFileError(f"{s} [driver].profile must be one of {', '.join(PROFILES)}, got {d.profile!r}")
+    if d.profile == "flexrig" and d.watchdog_s == 0:
+        raise RigFileError(f"{s} [driver].watchdog_s must be > 0 for the flexrig driver (its watchdog cannot be disabled)")
+    try:
+        rig.codec()  # the driver's IDs must fit beside flexrig's
+        if d.profile == "flexrig" and rig.mounting != Mounting():
+            raise DriverSetupError("[mounting] applies to vendor drivers; the flexrig driver reports the hub angle itself")
+    except DriverSetupError as e:
+        raise RigFileError(f"{s} [driver]: {e}") from None
     if len(rig.strain_gauges) > 2:
         raise RigFileError(f"{s}: the strain amplifier has 2 inputs (StrainSample.Strain0/1), {len(rig.strain_gauges)} gauges given")
     for i, g in enumerate(rig.strain_gauges):

@@ -15,6 +15,7 @@ import can
 from firmware_model import Firmware, Loop, SimulatedClock
 from hal.bus import Port, open_logger
 from hal.codec import Codec
+from hal.drivers import profile_class
 from hal.firmware_io import FirmwareBus
 from sim_plant import build_model
 from sim_plant.direct import firmware_integrals
@@ -37,10 +38,18 @@ class LockstepClock(SimulatedClock):
 
 
 def check_torque_range(rig: Rig, codec: Codec) -> None:
-    lo, hi = codec.signal_range("TorqueCommand", "TorqueCmd")
+    """The firmware's torque limit must fit the driver's torque signal (else it would clip)."""
     lim = rig.firmware.limits.torque_limit_nm
-    if lim > min(-lo, hi):
-        raise RigFileError(f"{rig.source}: torque_limit_nm {lim} exceeds what TorqueCommand.TorqueCmd can carry ({hi} N m)")
+    if lim is None:
+        return
+    drv = profile_class(rig.driver.profile)
+    sig = {"flexrig": ("TorqueCommand", "TorqueCmd"), "odrive": ("Set_Input_Torque", "Input_Torque")}.get(drv.name)
+    if sig is None:
+        return
+    lo, hi = codec.signal_range(*sig)
+    motor = abs(rig.mounting.motor_torque_nm(lim)) if drv.name != "flexrig" else lim
+    if motor > min(-lo, hi):
+        raise RigFileError(f"{rig.source}: torque_limit_nm {lim} exceeds what {sig[0]}.{sig[1]} can carry ({hi} N m)")
 
 
 def make_model(rig: Rig):
@@ -49,12 +58,21 @@ def make_model(rig: Rig):
 
 def make_rig(port: Port, rig: Rig, injections: tuple = ()) -> CanRig:
     return CanRig(port, make_model(rig), 1.0 / rig.run.rate_hz, rig.driver, rig.strain_gauges, rig.accelerometer,
-                  injections=injections)
+                  injections=injections, mounting=rig.mounting)
+
+
+def rig_node(rig: Rig) -> str:
+    """The DBC node name of the simulated driver (the rig process listens as it)."""
+    return "ODRIVE" if rig.driver.profile == "odrive" else "HUB_DRIVER"
+
+
+def make_driver_profile(rig: Rig, codec: Codec):
+    return profile_class(rig.driver.profile)(rig.driver_setup(), rig.firmware.limits.torque_limit_nm, codec)
 
 
 def make_firmware(port: Port, rig: Rig) -> tuple[Firmware, FirmwareBus]:
     fw = Firmware(rig.firmware)
-    return fw, FirmwareBus(port, rig.channel_sources(), fw.handle, fw.status)
+    return fw, FirmwareBus(port, rig.channel_sources(), fw.handle, fw.status, driver=make_driver_profile(rig, port.codec))
 
 
 @dataclass
@@ -74,7 +92,7 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
     Each tick: the clock advances the rig to t_k (it takes the torque sent at t_{k-1}, steps the
     exact ZOH plant and publishes the sensor frames of t_k), then the firmware reads those frames,
     computes and sends its torque.  Every frame is logged once, by its sender, at simulated time."""
-    codec_fw, codec_rig, codec_op = Codec(), Codec(), Codec()  # each node keeps its own counters
+    codec_fw, codec_rig, codec_op = rig.codec(), rig.codec(), rig.codec()  # each node keeps its own counters
     check_torque_range(rig, codec_fw)
     channel = f"flexrig-{uuid.uuid4().hex[:8]}"
     factory = bus_factory or (lambda: can.Bus(interface="virtual", channel=channel))
@@ -82,7 +100,7 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
     buses = [factory() for _ in range(3)]
     ports = {
         "firmware": Port(buses[0], codec_fw, codec_fw.messages_for("FIRMWARE"), logger, channel_name="can0", log_received=False),
-        "rig": Port(buses[1], codec_rig, codec_rig.messages_for("HUB_DRIVER"), logger, channel_name="can0", log_received=False),
+        "rig": Port(buses[1], codec_rig, codec_rig.messages_for(rig_node(rig)), logger, channel_name="can0", log_received=False),
         "operator": Port(buses[2], codec_op, codec_op.messages_for("OPERATOR"), logger, channel_name="can0", log_received=False),
     }
     try:

@@ -13,11 +13,12 @@ def frame_bits(length: int, extended: bool = False) -> int:
     return stuffable + (stuffable - 1) // 4 + 13
 
 
-def bus_load(codec: Codec, bitrate: int, rate_scale: float = 1.0) -> dict:
-    """Bits per second of every cyclic message, and the total as a percent of bitrate."""
+def bus_load(codec: Codec, bitrate: int, rate_scale: float = 1.0, exclude: tuple[str, ...] = ()) -> dict:
+    """Bits per second of every cyclic message (but those in exclude: not on this bus, e.g. the
+    ones a driver profile replaces), and the total as a percent of bitrate."""
     per = {}
     for spec in codec.by_name.values():
-        if spec.cycle_s:
+        if spec.cycle_s and spec.name not in exclude:
             per[spec.name] = frame_bits(spec.length, spec.message.is_extended_frame) / spec.cycle_s * rate_scale
     total = sum(per.values())
     return {"bits_per_s": total, "percent": 100.0 * total / bitrate, "per_message_bits_per_s": per}

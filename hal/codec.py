@@ -10,13 +10,40 @@ from enum import Enum
 from pathlib import Path
 
 import cantools
-from cantools.autosar import apply_profile2_crc, check_profile2_crc
+
 
 from dbc import DBC_DIR
 
 DEFAULT_DBC = DBC_DIR / "flexrig.dbc"
 COUNTER = "AliveCounter"
 CRC = "CRC"
+
+
+def _crc8h2f_table() -> tuple[int, ...]:
+    table = []
+    for b in range(256):
+        c = b
+        for _ in range(8):
+            c = ((c << 1) ^ 0x2F) & 0xFF if c & 0x80 else (c << 1) & 0xFF
+        table.append(c)
+    return tuple(table)
+
+
+_CRC8H2F = _crc8h2f_table()
+
+
+def profile2_crc(payload: bytes, data_id: int) -> int:
+    """AUTOSAR E2E profile 2 CRC (CRC-8H2F over payload[1:] then the data ID).
+
+    Hand-written on purpose: cantools.autosar.compute_profile2_crc computes the same value through
+    crccheck's bit-by-bit loop, 4.5 us a frame and three frames a firmware tick (a quarter of the
+    tick budget). This table-driven form is checked equal to cantools' on random payloads
+    (tests/test_codec_e2e.py)."""
+    crc = 0xFF
+    t = _CRC8H2F
+    for byte in payload[1:]:
+        crc = t[crc ^ byte]
+    return t[crc ^ data_id] ^ 0xFF
 
 
 class Drop(Enum):
@@ -30,6 +57,10 @@ class Drop(Enum):
     UNDECODABLE = "undecodable"
 
 
+class CodecError(ValueError):
+    """The DBC files cannot be combined (an ID or a name used twice); one line naming both."""
+
+
 @dataclass(frozen=True)
 class MessageSpec:
     name: str
@@ -40,6 +71,7 @@ class MessageSpec:
     cycle_s: float | None  # None for event messages
     message: cantools.database.can.Message
     ranges: dict[str, tuple[float, float]]
+    e2e: bool = True  # has the profile-2 CRC and AliveCounter (a vendor protocol such as ODrive's has not)
 
 
 @dataclass
@@ -56,11 +88,14 @@ class E2EStats:
 
 
 class Codec:
-    """Encode and decode every message of one DBC, with E2E protection."""
+    """Encode and decode every message of one DBC (plus, optionally, a vendor DBC such as a motor
+    driver's protocol, its IDs moved by an offset), with E2E protection where the DBC has it."""
 
-    def __init__(self, path: Path | str = DEFAULT_DBC):
+    def __init__(self, path: Path | str = DEFAULT_DBC, extra: tuple[tuple[Path | str, int], ...] = ()):
         self.path = Path(path)
         self.db = cantools.database.load_file(str(self.path), strict=True)
+        for extra_path, offset in extra:
+            self._merge(Path(extra_path), offset)
         self.by_name: dict[str, MessageSpec] = {}
         self.by_id: dict[int, MessageSpec] = {}
         for m in self.db.messages:
@@ -74,14 +109,39 @@ class Codec:
                 cycle_s=m.cycle_time / 1000.0 if m.cycle_time else None,
                 message=m,
                 ranges={s.name: (float(s.minimum), float(s.maximum)) for s in m.signals},
+                e2e={CRC, COUNTER} <= {s.name for s in m.signals},
             )
             self.by_name[m.name] = spec
             self.by_id[m.frame_id] = spec
         self._tx_counter: dict[str, int] = {name: 0 for name in self.by_name}
 
+    def _merge(self, path: Path, offset: int) -> None:
+        other = cantools.database.load_file(str(path), strict=True)
+        ids = {m.frame_id: m.name for m in self.db.messages}
+        names = set(ids.values())
+        for m in other.messages:
+            fid = m.frame_id + offset
+            if not 0 <= fid <= 0x7FF:
+                raise CodecError(f"{path.name}: {m.name} would be at ID {fid:#x}, outside the 11-bit range")
+            if fid in ids:
+                raise CodecError(f"{path.name}: {m.name} at ID {fid:#05x} collides with {ids[fid]} of {self.path.name}")
+            if m.name in names:
+                raise CodecError(f"{path.name}: message name {m.name} is already used by {self.path.name}")
+            m.frame_id = fid
+            self.db.messages.append(m)
+        self.db.refresh()
+
     def messages_for(self, node: str) -> set[str]:
-        """Names of the messages the DBC lists `node` as a receiver of."""
-        return {m.name for m in self.db.messages if any(node in s.receivers for s in m.signals)}
+        """Names of the messages `node` receives: those with a signal listing it as a receiver,
+        and the signal-less commands (ODrive's Estop) of every sender but itself."""
+        out = set()
+        for m in self.db.messages:
+            if m.signals:
+                if any(node in s.receivers for s in m.signals):
+                    out.add(m.name)
+            elif node not in m.senders:
+                out.add(m.name)
+        return out
 
     def spec(self, name: str) -> MessageSpec:
         return self.by_name[name]
@@ -102,7 +162,7 @@ class Codec:
         Values outside a signal's DBC range are clipped to it (a sensor saturates, it does not
         wrap); a non-finite value is a programming error upstream and raises ValueError."""
         spec = self.by_name[name]
-        data = {CRC: 0, COUNTER: self._tx_counter[name]}
+        data = {CRC: 0, COUNTER: self._tx_counter[name]} if spec.e2e else {}
         for sig, v in values.items():
             if not math.isfinite(v):
                 raise ValueError(f"{name}.{sig}: cannot encode non-finite value {v!r}")
@@ -114,7 +174,9 @@ class Codec:
         # strict=False: every value was clipped to its DBC range just above, so cantools' own range
         # check would only repeat that work (it is 60 % of the encode time).
         payload = spec.message.encode(data, scaling=True, padding=False, strict=False)
-        return spec.frame_id, bytes(apply_profile2_crc(payload, spec.data_id))
+        if not spec.e2e:
+            return spec.frame_id, bytes(payload)
+        return spec.frame_id, bytes((profile2_crc(payload, spec.data_id),)) + payload[1:]
 
 
 class E2EReceiver:
@@ -142,11 +204,11 @@ class E2EReceiver:
             return None
         if len(data) != spec.length:
             return self._drop(Drop.WRONG_LENGTH)
-        if not check_profile2_crc(data, spec.data_id):
+        if spec.e2e and data[0] != profile2_crc(data, spec.data_id):
             return self._drop(Drop.BAD_CRC)
-        counter = data[1] & 0xF
-        last = self.last.get(frame_id)
-        self.last[frame_id] = counter
+        last = self.last.get(frame_id) if spec.e2e else None
+        if spec.e2e:
+            self.last[frame_id] = counter = data[1] & 0xF
         if last is not None:
             delta = (counter - last) & 0xF
             if delta == 0:

@@ -1,29 +1,31 @@
 """The firmware's hardware role on a CAN bus: read() decodes sensor and operator frames into
-plain Inputs and Requests; write() sends the torque every tick and the status on its DBC cycle."""
+plain Inputs and Requests; write() sends the torque every tick and the status on its DBC cycle.
+The joint feedback and the torque go through a driver profile (hal/drivers)."""
 from __future__ import annotations
 
 import math
 import time
 from typing import Callable
 
-from firmware_model import Command, CommandResult, Inputs, Request, State, Status
+from firmware_model import Command, CommandResult, Inputs, Request, Status
 
 from .bus import Port, Schedule
+from .drivers import DriverProfile, DriverSetup, FlexrigDriver
 from .ports import ChannelSource, SensorPort
 
 STATUS_MESSAGES = ["FwStatus", "FwTelemetry", "FwAccum"]
 REQUESTS = {1: "arm", 2: "disarm", 3: "reset", 4: "setpoint"}
-DRIVER_FAULT_STATES = {2, 3}  # DriverStatus WATCHDOG_TRIPPED, FAULT (DBC value table)
 
 
 class FirmwareBus:
     def __init__(self, port: Port, channels: list[ChannelSource], handle: Callable[[Request], CommandResult],
-                 status: Callable[[], Status], bus_fault_ticks: int = 3):
+                 status: Callable[[], Status], bus_fault_ticks: int = 3, driver: DriverProfile | None = None):
         self.port = port
         self.channels = channels
         self.handle = handle
         self.status = status
-        self.sensors: dict[str, SensorPort] = {n: SensorPort() for n in ("MotorFeedback", "StrainSample", "TipAccel")}
+        self.driver = driver or FlexrigDriver(DriverSetup(), None, port.codec)
+        self.sensors: dict[str, SensorPort] = {n: SensorPort() for n in ("StrainSample", "TipAccel")}
         self.schedule = Schedule(port.codec, STATUS_MESSAGES)
         self._staged_kf: tuple[float, float] = (math.nan, math.nan)
         self.requests = 0
@@ -36,18 +38,19 @@ class FirmwareBus:
         for name, values in self.port.poll(t):
             if name in self.sensors:
                 self.sensors[name].put(values, t)
-            else:
-                self._operator(name, values)
+            elif not self.driver.ingest(name, values, t):
+                self._operator(name, values, t)
 
     def wait_fresh(self, t: float, timeout_s: float) -> bool:
         """Lockstep pacing across processes: take frames until every sensor the loop needs has
         a new sample (True) or timeout_s of wall time pass (False: the inputs will be stale)."""
-        needed = {"MotorFeedback"} | {c.message for c in self.channels}
-        before = {n: self.sensors[n].updates for n in needed}
+        ports = {self.driver.joint_message: self.driver.sensors[self.driver.joint_message]}
+        ports.update({c.message: self.sensors[c.message] for c in self.channels})
+        before = {n: p.updates for n, p in ports.items()}
         deadline = time.monotonic() + timeout_s
         while True:
             self._ingest(t)
-            if all(self.sensors[n].updates > before[n] for n in needed):
+            if all(p.updates > before[n] for n, p in ports.items()):
                 return True
             remaining = deadline - time.monotonic()
             if remaining <= 0:
@@ -56,24 +59,25 @@ class FirmwareBus:
 
     def read(self, t: float, period: float) -> Inputs:
         self._ingest(t)
-        fb = self.sensors["MotorFeedback"]
+        j = self.driver.joint(t)
         f, ages = [], []
         for ch in self.channels:
             s = self.sensors[ch.message]
             f.append(s.get(ch.signal) * ch.scale)
             ages.append(s.age(t))
         return Inputs(
-            theta_rad=fb.get("EncoderAngle"),
-            thetadot_rad_s=fb.get("HubVelocity"),
-            joint_age_s=fb.age(t),
+            theta_rad=j.theta_rad,
+            thetadot_rad_s=j.thetadot_rad_s,
+            joint_age_s=j.age_s,
             f=tuple(f),
             f_age_s=tuple(ages),
-            driver_fault=int(fb.get("DriverStatus", 0)) in DRIVER_FAULT_STATES,
+            driver_fault=j.fault,
+            driver_ready=j.ready,
             f_valid=tuple(ch.status_signal is None or self.sensors[ch.message].get(ch.status_signal, 0) == 0 for ch in self.channels),
             bus_fault=self.failed_ticks >= self.bus_fault_ticks,
         )
 
-    def _operator(self, name: str, v: dict) -> None:
+    def _operator(self, name: str, v: dict, t: float) -> None:
         self.requests += 1
         if name == "EStop":
             if v.get("EStopActive"):
@@ -82,7 +86,9 @@ class FirmwareBus:
             self.op_counter_echo = int(v["AliveCounter"])
             kind = REQUESTS.get(int(v["Request"]))
             if kind is not None:
-                self.handle(Request(kind, value=float(v["Setpoint"])))
+                res = self.handle(Request(kind, value=float(v["Setpoint"])))
+                if kind == "reset" and res is CommandResult.ACCEPTED:
+                    self.driver.clear_errors(self.port, t)
         elif name == "GainConfigKf":
             self._staged_kf = (float(v["Kf1"]), float(v["Kf2"]))
         elif name == "GainConfig":
@@ -92,7 +98,7 @@ class FirmwareBus:
 
     # ---- write ---------------------------------------------------------------------------
     def write(self, t: float, period: float, cmd: Command) -> None:
-        ok = self.port.send("TorqueCommand", {"TorqueCmd": cmd.torque_nm, "DriveEnable": int(cmd.state is State.RUNNING)}, t)
+        ok = self.driver.write(self.port, t, cmd.torque_nm, cmd.state)
         self.failed_ticks = 0 if ok else self.failed_ticks + 1
         due = self.schedule.due_now(t)
         if due:

@@ -2,6 +2,7 @@
 
 - HubDriver: applies TorqueCommand within its own torque limit; a command watchdog removes
   torque when commands stop (latched until a DriveEnable = 0 command); E-stop disables it.
+  With [driver] profile = "odrive", a simulated ODrive (odrive_sim.py) takes its place.
 - StrainAmp: gauges at locations on the beam, each at distance c from the neutral axis:
   strain = c * y''(x) (in microstrain), plus bias and noise, quantised to the ADC step, delayed.
 - TipAccelerometer: x theta'' + y''(L) at the tip, plus noise, clipped to its range, delayed.
@@ -16,19 +17,23 @@ from dataclasses import dataclass
 import numpy as np
 
 from hal.bus import Port, Schedule
+from hal.drivers import Mounting
 
 from .direct import ZohPlant
 from .injection import DELAY_TICKS, FLOOD_PER_TICK, NOISE_BURST_USTRAIN, Injection
 from .model import PlantModel
+from .odrive_sim import SimODrive
 
-RIG_TX = ["MotorFeedback", "StrainSample", "TipAccel"]
+SENSOR_TX = ["StrainSample", "TipAccel"]
 DRIVER_STATUS = {"DISABLED": 0, "ENABLED": 1, "WATCHDOG_TRIPPED": 2, "FAULT": 3}  # DBC VAL_ DriverStatus
 
 
 @dataclass(frozen=True)
 class DriverConfig:
-    torque_limit_nm: float = 10.0
-    watchdog_s: float = 0.02
+    profile: str = "flexrig"  # the driver's protocol: flexrig (the rig's own) or odrive (CAN Simple)
+    node_id: int = 3  # odrive: the axis's CAN node ID
+    torque_limit_nm: float = 10.0  # the driver's own hub torque limit
+    watchdog_s: float = 0.02  # no command for this long: torque off (0 disables the ODrive's)
     velocity_noise_rad_s: float = 0.0
 
 
@@ -50,6 +55,10 @@ class AccelConfig:
 
 
 class HubDriver:
+    tx = ("MotorFeedback",)
+    joint_message = "MotorFeedback"
+    command_message = "TorqueCommand"
+
     def __init__(self, cfg: DriverConfig):
         self.cfg = cfg
         self.enabled = False
@@ -85,6 +94,13 @@ class HubDriver:
             return DRIVER_STATUS["WATCHDOG_TRIPPED"]
         return DRIVER_STATUS["ENABLED" if self.enabled else "DISABLED"]
 
+    def sample(self, name: str, theta: float, thetadot: float) -> dict[str, float]:
+        return {"EncoderAngle": theta, "HubVelocity": thetadot, "DriverStatus": self.status}
+
+
+def make_driver(cfg: DriverConfig, mounting: Mounting = Mounting()) -> HubDriver | SimODrive:
+    return SimODrive(cfg, mounting) if cfg.profile == "odrive" else HubDriver(cfg)
+
 
 class Delay:
     """A sensor's latency in samples."""
@@ -100,12 +116,15 @@ class Delay:
 class CanRig:
     def __init__(self, port: Port, model: PlantModel, dt: float, driver: DriverConfig = DriverConfig(),
                  gauges: tuple[GaugeConfig, ...] = (GaugeConfig(),), accel: AccelConfig = AccelConfig(), seed: int = 0,
-                 injections: tuple[Injection, ...] = ()):
+                 injections: tuple[Injection, ...] = (), mounting: Mounting = Mounting()):
         self.port = port
         self.model = model
         self.plant = ZohPlant(model)
         self.dt = dt
-        self.driver = HubDriver(driver)
+        self.driver_cfg = driver
+        self.driver = make_driver(driver, mounting)
+        self.tx = list(self.driver.tx) + SENSOR_TX
+        self._every_step = [n for n in self.tx if (port.codec.spec(n).cycle_s or 0) <= dt + 1e-12]
         self.gauges = gauges
         self.gauge_maps = [model.output("strain", g.location_m) for g in gauges]
         self.accel_cfg = accel
@@ -113,7 +132,7 @@ class CanRig:
         self.rng = np.random.default_rng(seed)
         self.strain_delay = Delay(max((g.latency_samples for g in gauges), default=0))
         self.accel_delay = Delay(accel.latency_samples)
-        self.schedule = Schedule(port.codec, RIG_TX)
+        self.schedule = Schedule(port.codec, self.tx)
         self.k = 0
         self.t_rec: list[float] = []
         self.X_rec: list[np.ndarray] = []
@@ -142,11 +161,12 @@ class CanRig:
         """Apply every pending command frame; returns how many torque commands came."""
         n = 0
         lost = self._on("command-loss")
+        cmd = self.driver.command_message
         for name, v in self.port.poll(self.t):
-            if lost and name == "TorqueCommand":
+            if lost and name == cmd:
                 continue
             self.driver.on_frame(name, v, self.t)
-            n += name == "TorqueCommand"
+            n += name == cmd
         return n
 
     def step_to(self, t: float) -> None:
@@ -159,8 +179,10 @@ class CanRig:
             self.k += 1
 
     def publish(self, force: bool = False) -> None:
-        """Send the frames due at the rig's time (all of them with force: one per lockstep step)."""
-        names = RIG_TX if force else self.schedule.due_now(self.t)
+        """Send the frames due at the rig's time (with force, every per-tick frame too: one per
+        lockstep step; slower ones such as the ODrive's Heartbeat keep their cycle)."""
+        due = self.schedule.due_now(self.t)
+        names = list(dict.fromkeys(self._every_step + due)) if force else due
         for name in names:
             self._emit(name, *self.port.codec.encode(name, self.sample(name)))
         if self._on("frame-flood"):
@@ -171,8 +193,8 @@ class CanRig:
 
     def _emit(self, name: str, fid: int, payload: bytes) -> None:
         """Send one device frame through whatever faults are injected."""
-        lost = {"MotorFeedback": "encoder-loss", "StrainSample": "strain-loss", "TipAccel": "accel-loss"}[name]
-        if self._on(lost):
+        lost = {self.driver.joint_message: "encoder-loss", "StrainSample": "strain-loss", "TipAccel": "accel-loss"}.get(name)
+        if lost and self._on(lost):
             return
         if name == "StrainSample" and self._on("strain-freeze") and name in self._last_payload:
             fid, payload = self._last_payload[name]  # stuck: the very same bytes, counter included
@@ -183,7 +205,7 @@ class CanRig:
         for _ in range(copies):
             if self._on("delay"):
                 self._delayed.append((fid, payload))
-                if len(self._delayed) > DELAY_TICKS * len(RIG_TX):
+                if len(self._delayed) > DELAY_TICKS * len(self.tx):
                     self.port.send_raw(*self._delayed.popleft(), self.t)
             else:
                 self.port.send_raw(fid, payload, self.t)
@@ -198,10 +220,10 @@ class CanRig:
     # ---- sensors ---------------------------------------------------------------------------
     def sample(self, name: str) -> dict[str, float]:
         p = self.plant
-        if name == "MotorFeedback":
-            noise = self.driver.cfg.velocity_noise_rad_s
-            vel = p.thetadot + (self.rng.normal(0.0, noise) if noise else 0.0)
-            return {"EncoderAngle": p.theta, "HubVelocity": vel, "DriverStatus": self.driver.status}
+        if name in self.driver.tx:
+            noise = self.driver_cfg.velocity_noise_rad_s
+            vel = p.thetadot + (self.rng.normal(0.0, noise) if noise and name == self.driver.joint_message else 0.0)
+            return self.driver.sample(name, p.theta, vel)
         if name == "StrainSample":
             return self._strain()
         return self._accel()

@@ -64,3 +64,18 @@ def test_fuzz_arbitrary_frames_never_raise_and_are_all_accounted(frames_in):
         assert r is None or isinstance(r, (tuple, Drop))
     s = rx.stats
     assert s.received == len(frames_in) == s.accepted + s.ignored + s.dropped_total
+
+
+@given(st.binary(min_size=2, max_size=8), st.integers(0, 255))
+def test_table_crc_equals_cantools_autosar_profile2(payload, data_id):
+    from cantools.autosar import compute_profile2_crc
+
+    from hal.codec import profile2_crc
+    assert profile2_crc(payload, data_id) == compute_profile2_crc(payload, data_id)
+
+
+def test_encoded_frames_pass_cantools_own_profile2_check():
+    from cantools.autosar import check_profile2_crc
+    c = Codec()
+    for fid, p in frames(20):
+        assert check_profile2_crc(p, c.by_id[fid].data_id)

@@ -47,7 +47,7 @@ def test_firmware_against_cantools_tester_rejects_frames_without_e2e():
         time.sleep(0.3)
         assert tester.expect("FwStatus", {"FwState": "IDLE"}, timeout=2.0) is not None  # the unprotected ARM was not acted on
         assert port.rx.stats.dropped["bad_crc"] > 50
-        assert hw.sensors["MotorFeedback"].updates == 0 and fw.state is State.IDLE
+        assert hw.driver.sensors["MotorFeedback"].updates == 0 and fw.state is State.IDLE
     finally:
         tester.stop()
         tester._notifier.stop()  # cantools' Tester has no public close for its Notifier thread

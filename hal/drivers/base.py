@@ -1,0 +1,152 @@
+"""The driver-profile boundary: how the firmware's joint feedback and torque reach a motor driver.
+
+The firmware (firmware_model) sees hub-side SI values only: theta in rad, thetadot in rad/s,
+torque in N m, plus two flags, `driver_fault` and `driver_ready`.  A profile turns a driver's
+own protocol into those, and the firmware's state into the driver's state requests.  The strain
+amplifier and the accelerometer keep speaking flexrig's DBC whatever the profile.
+
+A profile is one module with a DriverProfile subclass and one DBC (or object dictionary),
+registered in hal/drivers/__init__.py.  Nothing in firmware_model changes to add one."""
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from pathlib import Path
+
+from firmware_model import State
+
+from ..bus import Port
+from ..codec import Codec
+from ..ports import SensorPort
+
+TWO_PI = 2.0 * math.pi
+
+
+class DriverSetupError(ValueError):
+    """The driver setup is invalid (a mounting value, a node ID); one line naming it."""
+
+
+@dataclass(frozen=True)
+class Mounting:
+    """How the motor is mounted on the hub; every conversion between the driver's motor-side
+    units and the firmware's hub-side SI units is here, done once.
+
+    hub angle  theta = direction * 2 pi (motor_turns - encoder_zero_turns) / gear_ratio
+    hub torque tau   = direction * gear_ratio * motor torque  (ideal gearbox)
+    motor current    = motor torque / torque_constant_nm_per_a (for drivers that speak current)"""
+
+    gear_ratio: float = 1.0  # motor turns per hub turn
+    direction: int = 1  # +1: motor and hub angles have the same sign; -1: opposite
+    encoder_zero_turns: float = 0.0  # motor position (turns) at hub angle 0
+    torque_constant_nm_per_a: float | None = None  # motor torque per phase current (None: not given)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.gear_ratio, bool) or not isinstance(self.gear_ratio, (int, float)) or not (math.isfinite(self.gear_ratio) and self.gear_ratio > 0):
+            raise DriverSetupError(f"gear_ratio must be a finite number > 0 (motor turns per hub turn), got {self.gear_ratio!r}")
+        if self.direction not in (1, -1) or isinstance(self.direction, bool):
+            raise DriverSetupError(f"direction must be 1 or -1, got {self.direction!r}")
+        if isinstance(self.encoder_zero_turns, bool) or not isinstance(self.encoder_zero_turns, (int, float)) or not math.isfinite(self.encoder_zero_turns):
+            raise DriverSetupError(f"encoder_zero_turns must be a finite number of motor turns, got {self.encoder_zero_turns!r}")
+        kt = self.torque_constant_nm_per_a
+        if kt is not None and (isinstance(kt, bool) or not isinstance(kt, (int, float)) or not (math.isfinite(kt) and kt > 0)):
+            raise DriverSetupError(f"torque_constant_nm_per_a must be a finite number > 0 in N m/A, got {kt!r}")
+
+    # driver -> firmware
+    def hub_angle_rad(self, motor_turns: float) -> float:
+        return self.direction * TWO_PI * (motor_turns - self.encoder_zero_turns) / self.gear_ratio
+
+    def hub_velocity_rad_s(self, motor_turns_s: float) -> float:
+        return self.direction * TWO_PI * motor_turns_s / self.gear_ratio
+
+    def hub_torque_nm(self, motor_torque_nm: float) -> float:
+        return self.direction * self.gear_ratio * motor_torque_nm
+
+    # firmware -> driver
+    def motor_torque_nm(self, hub_torque_nm: float) -> float:
+        return self.direction * hub_torque_nm / self.gear_ratio
+
+    def motor_turns(self, hub_angle_rad: float) -> float:
+        return self.direction * hub_angle_rad * self.gear_ratio / TWO_PI + self.encoder_zero_turns
+
+    def motor_turns_s(self, hub_velocity_rad_s: float) -> float:
+        return self.direction * hub_velocity_rad_s * self.gear_ratio / TWO_PI
+
+    def current_a(self, motor_torque_nm: float) -> float | None:
+        kt = self.torque_constant_nm_per_a
+        return None if kt is None else abs(motor_torque_nm) / kt
+
+
+@dataclass(frozen=True)
+class DriverSetup:
+    """The firmware side's view of the driver, from the rig file's [driver] and [mounting]."""
+
+    profile: str = "flexrig"
+    node_id: int = 3
+    mounting: Mounting = Mounting()
+
+
+@dataclass(frozen=True, slots=True)
+class JointReading:
+    theta_rad: float
+    thetadot_rad_s: float
+    age_s: float
+    fault: bool  # the driver reports an error (or its status is missing)
+    ready: bool  # the driver is in its torque-applying state
+
+
+class DriverProfile(ABC):
+    """One motor driver protocol, seen from the firmware."""
+
+    name: str = ""
+    feedback: tuple[str, ...] = ()  # the driver's messages the firmware reads (all required)
+    joint_message: str = ""  # the one carrying the encoder: its arrival paces cross-process lockstep
+    command_message: str = ""  # the one carrying torque every tick
+    replaces: tuple[str, ...] = ()  # flexrig.dbc messages this profile takes the place of (not on its bus)
+
+    def __init__(self, setup: DriverSetup, torque_limit_nm: float | None, codec: Codec):
+        self.setup = setup
+        self.codec = codec  # the node's codec (flexrig.dbc plus the profile's DBC)
+        self.mounting = setup.mounting
+        self.torque_limit_nm = torque_limit_nm
+        self.sensors = {n: SensorPort() for n in self.feedback}
+
+    @staticmethod
+    def dbc(setup: DriverSetup) -> tuple[tuple[Path, int], ...]:
+        """Extra DBC files this profile needs in the node's codec, each with its ID offset."""
+        return ()
+
+    @classmethod
+    def check(cls, setup: DriverSetup, codec: Codec) -> None:
+        """Raise DriverSetupError if the setup cannot work on this bus (e.g. an ID conflict)."""
+
+    def ingest(self, name: str, values: dict, t: float) -> bool:
+        """Take a decoded frame; True if it was the driver's."""
+        port = self.sensors.get(name)
+        if port is None:
+            return False
+        port.put(values, t)
+        return True
+
+    @abstractmethod
+    def joint(self, t: float) -> JointReading: ...
+
+    @abstractmethod
+    def write(self, port: Port, t: float, torque_nm: float, state: State) -> bool:
+        """Send this tick's torque (and any state request the firmware state implies); True if
+        the torque frame went out."""
+
+    def clear_errors(self, port: Port, t: float | None) -> None:
+        """Clear the driver's own errors (sent on an accepted operator reset); none by default."""
+
+    @abstractmethod
+    def safe_stop(self, port: Port, t: float | None) -> None:
+        """Zero torque and the driver's idle state, sent so that a lossy bus still carries them."""
+
+    @abstractmethod
+    def problem(self, t: float) -> str:
+        """What would keep the driver from running now, in words ('' if nothing)."""
+
+    @abstractmethod
+    def describe(self, name: str, values: dict) -> str:
+        """One line of a feedback message in firmware units (for the dry run)."""
