@@ -28,7 +28,7 @@ DESCRIPTIONS: dict[Fault, str] = {
     Fault.TORQUE_INVALID: "the control law produced a non-finite torque (refused, zero torque sent)",
     Fault.OVERRUN: "overrun_fault_count consecutive ticks missed their deadline",
     Fault.ESTOP: "emergency stop requested by the operator",
-    Fault.DRIVER_FAULT: "the motor driver reports a fault",
+    Fault.DRIVER_FAULT: "the motor driver reports a fault (or its status is missing), or it left its torque-applying state while RUNNING",
     Fault.BUS_ERROR: "the bus could not carry the command (bus_fault_ticks ticks in a row after retries)",
     Fault.DEGRADED: "running without one or more feedback channels (joint PD on the rest)",
 }

@@ -28,7 +28,7 @@ class Inputs:
     driver_fault: bool = False  # the motor driver reports a fault or a tripped watchdog
     f_valid: tuple[bool, ...] = ()  # each channel's device reports its sample good (empty: all good)
     bus_fault: bool = False  # the bus has failed to carry the command (hal's retry policy exhausted)
-    driver_ready: bool = True  # the driver is in the state that applies torque (ODrive: closed-loop control)
+    driver_ready: bool = True  # the driver is in its torque-applying state (a vendor drive: closed loop)
 
 
 @dataclass(frozen=True, slots=True)

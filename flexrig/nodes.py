@@ -32,11 +32,14 @@ class Stop:
 
     def __init__(self):
         self.flag = False
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._set)
+        self._previous = {sig: signal.signal(sig, self._set) for sig in (signal.SIGINT, signal.SIGTERM)}
 
     def _set(self, *_):
         self.flag = True
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
 
 
 class PacedClock(SimulatedClock):
@@ -105,6 +108,7 @@ def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: 
     finally:
         hw.driver.safe_stop(port, clock.now() if not realtime else None)
         port.close(stop_logger=True)
+        stop.restore()
         if stream is not None:
             stream.close()
     return {"final_state": fw.state.name, "faults": int(fw.faults), "ticks": loop.stats.ticks, "overruns": loop.stats.overruns,
@@ -156,6 +160,7 @@ def run_rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float
                         flush_logger(port.logger)
     finally:
         port.close(stop_logger=True)
+        stop.restore()
     out = rig_summary(canrig, rig, enabled_at[0] if enabled_at else 0.0)
     out.update(frame_counts({"rig": port}))
     if summary_path:

@@ -99,7 +99,12 @@ class HubDriver:
 
 
 def make_driver(cfg: DriverConfig, mounting: Mounting = Mounting()) -> HubDriver | SimODrive:
-    return SimODrive(cfg, mounting) if cfg.profile == "odrive" else HubDriver(cfg)
+    """The simulated driver for the profile (each profile that has one)."""
+    if cfg.profile == "odrive":
+        return SimODrive(cfg, mounting)
+    if cfg.profile == "flexrig":
+        return HubDriver(cfg)
+    raise ValueError(f"the virtual rig has no simulated driver for profile {cfg.profile!r} (it has: flexrig, odrive)")
 
 
 class Delay:

@@ -140,3 +140,71 @@ def test_a_killed_firmware_leaves_a_readable_log_and_telemetry(remote_bus, tmp_p
     complete = [r for r in rows[1:] if len(r) == len(rows[0])]
     assert len(complete) >= len(rows) - 2  # at most the line being written was cut
     assert any(int(r[1]) == 3 for r in complete)  # it was RUNNING when killed
+
+
+def odrive_commands(log):
+    """(name, values) of the ODrive commands in a candump log, in order."""
+    from flexrig.rigfile import load_rig
+    from hal.codec import E2EReceiver
+
+    codec = load_rig(None, {"profile": "odrive"}).codec()
+    rx = E2EReceiver(codec, codec.messages_for("ODRIVE"))
+    out = []
+    for m in can.LogReader(str(log)):
+        d = rx.decode(m.arbitration_id, bytes(m.data))
+        if isinstance(d, tuple):
+            out.append(d)
+    return out
+
+
+def test_odrive_rig_and_firmware_processes_regulate_and_stop_in_idle(remote_bus, tmp_path):
+    summary = tmp_path / "rig.json"
+    rig = flexrig("rig", "--driver", "odrive", *remote_bus, "--summary", str(summary), "--idle-exit", "3")
+    fw = flexrig("firmware", "--driver", "odrive", "--node-id", "3", "--torque-cap", "10", *remote_bus, "--duration", "3",
+                 "--log", str(tmp_path / "fw.log"))
+    try:
+        deadline = time.monotonic() + 60
+        while (st := ctl(remote_bus, "status", timeout=1.0)).returncode != 0:
+            assert time.monotonic() < deadline, st.stderr
+        armed = ctl(remote_bus, "arm")
+        assert armed.returncode == 0, armed.stdout + armed.stderr
+        fw_out, fw_err = fw.communicate(timeout=180)
+        rig.communicate(timeout=60)
+    finally:
+        for p in (rig, fw):
+            if p.poll() is None:
+                p.kill()
+    assert fw.returncode == 0, fw_err
+    assert json.loads(fw_out)["final_state"] == "RUNNING"
+    s = json.loads(summary.read_text())
+    assert abs(s["final_theta_rad"] - 0.5) < 0.01 and s["tip_overshoot_pct"] < 2.0
+    assert s["driver_status"] == 1  # the simulated ODrive ended in IDLE
+    cmds = odrive_commands(tmp_path / "fw.log")
+    names = [n for n, _ in cmds]
+    assert names.index("Set_Controller_Mode") < names.index("Set_Axis_State")  # torque mode, then closed loop
+    assert cmds[-2:] == [("Set_Input_Torque", {"Input_Torque": 0.0}), ("Set_Axis_State", {"Axis_Requested_State": 1})]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_odrive_firmware_without_a_torque_limit_refuses_to_arm_and_a_signal_stops_it_safely(remote_bus, tmp_path, sig):
+    rig = flexrig("rig", "--driver", "odrive", "--realtime", *remote_bus, "--idle-exit", "30")
+    fw = flexrig("firmware", "--driver", "odrive", "--realtime", *remote_bus, "--log", str(tmp_path / "fw.log"))
+    try:
+        deadline = time.monotonic() + 60
+        while ctl(remote_bus, "status", timeout=1.0).returncode != 0:
+            assert time.monotonic() < deadline
+        r = ctl(remote_bus, "arm")
+        assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_NOT_READY"
+        fw.send_signal(sig)
+        out, err = fw.communicate(timeout=30)
+    finally:
+        for p in (rig, fw):
+            if p.poll() is None:
+                p.kill()
+            p.communicate(timeout=30)
+    assert fw.returncode == 0, err
+    assert "arm refused: no torque limit is set" in err
+    assert json.loads(out)["final_state"] == "IDLE"
+    cmds = odrive_commands(tmp_path / "fw.log")
+    assert ("Set_Axis_State", {"Axis_Requested_State": 8}) not in cmds  # never engaged
+    assert cmds[-2:] == [("Set_Input_Torque", {"Input_Torque": 0.0}), ("Set_Axis_State", {"Axis_Requested_State": 1})]
