@@ -247,9 +247,12 @@ def cmd_rig(a) -> int:
     from .rigfile import load_rig
 
     rig = load_rig(a.rig, driver_overrides(a))
+    injections = tuple(parse_injection(f) for f in a.fault)
+    if any(i.kind == "estop" for i in injections):
+        raise UsageError("the E-stop is the operator's: use `flexrig ctl estop` (or `flexrig sim --fault estop@S`)")
     bus = open_bus(a)
     try:
-        out = run_rig_process(rig, bus, a.realtime, a.duration, a.log, a.summary, a.idle_exit)
+        out = run_rig_process(rig, bus, a.realtime, a.duration, a.log, a.summary, a.idle_exit, injections)
     finally:
         bus.shutdown()
     print(json.dumps(out))
@@ -384,6 +387,8 @@ def build_parser() -> Parser:
                         "free-running on the wall clock (default: lockstep)", "stop this many simulated seconds after the drive is enabled")
     r.add_argument("--idle-exit", type=positive_float, default=10.0, help="stop after this many wall seconds without commands")
     r.add_argument("--summary", help="write the plant's metrics as JSON here on exit")
+    r.add_argument("--fault", action="append", default=[], metavar="KIND@S[:D]",
+                   help="inject a fault S seconds after the drive is enabled (for D seconds); repeatable")
     r.set_defaults(func=cmd_rig)
 
     f = add_node_parser(sub, "firmware", "the firmware loop as a CAN process",

@@ -11,6 +11,7 @@ import math
 import signal
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import can
@@ -116,7 +117,9 @@ def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: 
 
 
 def run_rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
-                    summary_path: str | None, idle_exit_s: float = 10.0) -> dict:
+                    summary_path: str | None, idle_exit_s: float = 10.0, injections: tuple = ()) -> dict:
+    """The virtual rig as a process.  Injected faults' times count from the drive's first enabling
+    (as --duration does): the firmware may idle for any time before it is armed."""
     port = _port(bus, rig, rig_node(rig), log, realtime)
     canrig = make_rig(port, rig)
     flush_every = max(1, int(rig.run.rate_hz))
@@ -128,6 +131,7 @@ def run_rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float
         got = canrig.take_frames()
         if canrig.driver.enabled and not enabled_at:
             enabled_at.append(canrig.t)  # before the first enabled step: metrics start here
+            canrig.injections = tuple(replace(i, start_s=i.start_s + canrig.t) for i in injections)
         return got > 0
 
     def finished() -> bool:
