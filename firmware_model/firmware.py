@@ -141,8 +141,12 @@ class Firmware:
             return "no torque limit is set (torque_limit_nm in the rig file, or --torque-cap)"
         if not self._ticked:
             return ""  # nothing read yet: the first tick in ARMED decides
-        bad = (self.active_causes & LATCHING) | (self.channel_flags & ~Fault.DEGRADED)
+        bad = self._unready(self.active_causes)
         return "; ".join(describe(bad)) if bad else ""
+
+    def _unready(self, causes: Fault) -> Fault:
+        """What in a tick's inputs forbids arming: a latching cause or a channel problem."""
+        return (causes & LATCHING) | (self.channel_flags & ~Fault.DEGRADED)
 
     def _refuse(self, reason: str) -> CommandResult:
         self.refusal = reason
@@ -326,7 +330,7 @@ class Firmware:
     def _verify_arming(self, t: float, inp: Inputs | None, causes: Fault) -> None:
         """ARMED -> RUNNING when this tick's inputs are good and the driver is ready; -> IDLE
         (refused, nothing latched) when an input is bad or the driver is not ready in time."""
-        bad = (causes & LATCHING) | (self.channel_flags & ~Fault.DEGRADED)
+        bad = self._unready(causes)
         if bad:
             self.state = next_state(self.state, Event.DISARM)
             self._refuse("; ".join(describe(bad)))

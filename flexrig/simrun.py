@@ -43,12 +43,12 @@ def check_torque_range(rig: Rig, codec: Codec) -> None:
     if lim is None:
         return
     drv = profile_class(rig.driver.profile)
-    sig = {"flexrig": ("TorqueCommand", "TorqueCmd"), "odrive": ("Set_Input_Torque", "Input_Torque")}.get(drv.name)
+    sig = drv.torque_signal
     if sig is None:
         return
     lo, hi = codec.signal_range(*sig)
-    motor = abs(rig.mounting.motor_torque_nm(lim)) if drv.name != "flexrig" else lim
-    if motor > min(-lo, hi):
+    carried = abs(rig.mounting.motor_torque_nm(lim)) if drv.motor_side else lim
+    if carried > min(-lo, hi):
         raise RigFileError(f"{rig.source}: torque_limit_nm {lim} exceeds what {sig[0]}.{sig[1]} can carry ({hi} N m)")
 
 
@@ -63,7 +63,7 @@ def make_rig(port: Port, rig: Rig, injections: tuple = ()) -> CanRig:
 
 def rig_node(rig: Rig) -> str:
     """The DBC node name of the simulated driver (the rig process listens as it)."""
-    return "ODRIVE" if rig.driver.profile == "odrive" else "HUB_DRIVER"
+    return profile_class(rig.driver.profile).device_node
 
 
 def make_driver_profile(rig: Rig, codec: Codec):

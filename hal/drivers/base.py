@@ -103,6 +103,9 @@ class DriverProfile(ABC):
     joint_message: str = ""  # the one carrying the encoder: its arrival paces cross-process lockstep
     command_message: str = ""  # the one carrying torque every tick
     replaces: tuple[str, ...] = ()  # flexrig.dbc messages this profile takes the place of (not on its bus)
+    torque_signal: tuple[str, str] | None = None  # (message, signal) carrying the torque, to check the limit fits
+    motor_side: bool = True  # the torque signal is the motor's (through the mounting), not the hub's
+    device_node: str = ""  # the driver's node name in its DBC (what a simulated driver listens as)
 
     def __init__(self, setup: DriverSetup, torque_limit_nm: float | None, codec: Codec):
         self.setup = setup

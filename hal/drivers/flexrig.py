@@ -15,6 +15,9 @@ class FlexrigDriver(DriverProfile):
     feedback = ("MotorFeedback",)
     joint_message = "MotorFeedback"
     command_message = "TorqueCommand"
+    device_node = "HUB_DRIVER"
+    torque_signal = ("TorqueCommand", "TorqueCmd")
+    motor_side = False
 
     def __init__(self, setup, torque_limit_nm, codec):
         if setup.mounting != Mounting():

@@ -51,6 +51,8 @@ class ODriveDriver(DriverProfile):
     joint_message = "Get_Encoder_Estimates"
     command_message = "Set_Input_Torque"
     replaces = ("TorqueCommand", "MotorFeedback")
+    device_node = "ODRIVE"
+    torque_signal = ("Set_Input_Torque", "Input_Torque")
 
     def __init__(self, setup: DriverSetup, torque_limit_nm: float | None, codec: Codec):
         super().__init__(setup, torque_limit_nm, codec)
