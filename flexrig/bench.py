@@ -192,7 +192,7 @@ def bench_realtime(seconds: float) -> dict:
     return {"rt_period_err_us_p50": fw_err["p50"], "rt_period_err_us_p99": fw_err["p99"], "rt_period_err_us_max": fw_err["max"],
             "rt_missed": fw_missed, "rt_baseline_period_err_us_p50": bare["p50"],
             "rt_baseline_period_err_us_p99": bare["p99"], "rt_baseline_period_err_us_max": bare["max"], "rt_baseline_missed": bare_missed,
-            "rt_final_state": fw.state.name, "rt_final_theta_rad": theta, "rt_privileges": privileges}
+            "rt_final_state": fw.state.name, "rt_faults": str(fw.faults), "rt_final_theta_rad": theta, "rt_privileges": privileges}
 
 
 def bench_lockstep(seconds: float) -> dict:

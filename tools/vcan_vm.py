@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import gzip
+import hashlib
 import io
 import lzma
 import os
@@ -149,7 +150,9 @@ def cpio_newc(entries: list[tuple[str, int, bytes]]) -> bytes:
 
 
 def initramfs(cache: Path) -> Path:
-    out = cache / "initramfs.cpio.gz"
+    """The initramfs (busybox, the modules, /init), rebuilt whenever this script's init changes."""
+    init = INIT.replace("@MODULES@", " ".join(MODULES)).replace("@JOB@", JOB_MOUNT).replace("@MARK@", STATUS_MARK)
+    out = cache / f"initramfs-{hashlib.sha256(init.encode()).hexdigest()[:12]}.cpio.gz"
     if out.exists():
         return out
     mods = next((cache / "kernel" / "lib" / "modules").iterdir())
@@ -160,7 +163,6 @@ def initramfs(cache: Path) -> Path:
         if not found:
             raise VmError(f"the kernel package has no module {m}.ko")
         entries.append((f"lib/modules/{m}.ko", 0o100644, found[0].read_bytes()))
-    init = INIT.replace("@MODULES@", " ".join(MODULES)).replace("@JOB@", JOB_MOUNT).replace("@MARK@", STATUS_MARK)
     entries.append(("init", 0o100755, init.encode()))
     out.write_bytes(gzip.compress(cpio_newc(entries), 6))
     return out
