@@ -268,8 +268,8 @@ class Firmware:
         flags = Fault.NONE
         fade = []
         for i, p in enumerate(problems):
-            flags |= p
             if p:
+                flags |= p
                 if self.ch_active[i]:
                     self.ch_active[i] = False
                     self._ch_dropped_at[i] = t
@@ -302,7 +302,7 @@ class Firmware:
         self._ticked = True
         if self.state is State.ARMED:
             self._verify_arming(t, inp, causes)
-        if causes & LATCHING and self.state is State.RUNNING:
+        if causes and causes & LATCHING and self.state is State.RUNNING:
             self._fault(causes & LATCHING)
         elif self.state is State.RUNNING and inp is not None and not inp.driver_ready:
             self._fault(Fault.DRIVER_FAULT)  # the driver left the torque-applying state on its own
@@ -324,8 +324,9 @@ class Firmware:
         self._last_tau = tau
         if inp is not None:
             self._last_theta = inp.theta_rad
-        self._record(t, inp, f, out, tau)
-        return Command(tau, self.state, self.faults | self.channel_flags)
+        shown = self.faults | self.channel_flags if self.channel_flags else self.faults
+        self._record(t, inp, f, out, tau, shown)
+        return Command(tau, self.state, shown)
 
     def _verify_arming(self, t: float, inp: Inputs | None, causes: Fault) -> None:
         """ARMED -> RUNNING when this tick's inputs are good and the driver is ready; -> IDLE
@@ -343,12 +344,12 @@ class Firmware:
             self.state = next_state(self.state, Event.DISARM)
             self._refuse(f"the driver did not become ready within driver_ready_timeout_s = {self.config.driver_ready_timeout_s} s")
 
-    def _record(self, t: float, inp: Inputs | None, f: tuple[float, ...], out: LawOutput | None, tau: float) -> None:
+    def _record(self, t: float, inp: Inputs | None, f: tuple[float, ...], out: LawOutput | None, tau: float, faults: Fault) -> None:
         nan = math.nan
         rec = TickRecord(
             t_s=t,
             state=int(self.state),
-            faults=int(self.faults | self.channel_flags),
+            faults=int(faults),
             theta_rad=inp.theta_rad if inp else nan,
             thetadot_rad_s=inp.thetadot_rad_s if inp else nan,
             f=f,
