@@ -284,6 +284,12 @@ def cmd_ctl(a) -> int:
         raise UsageError("setpoint needs a value in rad, e.g. `flexrig ctl setpoint 0.5`")
     if a.action != "setpoint" and a.value is not None:
         raise UsageError(f"{a.action} takes no value")
+    if a.action == "gains" and (a.kp is None or a.kv is None or not a.kf):
+        raise UsageError("gains needs --kp, --kv and one --kf per channel, e.g. `flexrig ctl gains --kp 14.58 --kv 5.83 --kf 500`")
+    if a.action != "gains" and (a.kp is not None or a.kv is not None or a.kf):
+        raise UsageError("--kp, --kv and --kf go with `flexrig ctl gains`")
+    if a.kf and len(a.kf) > 3:
+        raise UsageError("GainConfig carries at most 3 channel gains (--kf given 4 or more times)")
     bus = open_bus(a)
     op = Operator(bus)
     try:
@@ -291,6 +297,8 @@ def cmd_ctl(a) -> int:
             latest = op.estop(a.timeout)
         elif a.action == "status":
             latest = op.status(a.timeout)
+        elif a.action == "gains":
+            latest = op.gains(a.kp, a.kv, a.kf, a.timeout)
         else:
             latest = op.request(a.action, a.value or 0.0, a.timeout)
     except CtlTimeout as e:
@@ -301,7 +309,7 @@ def cmd_ctl(a) -> int:
         bus.shutdown()
     st = describe(op.codec, latest)
     print(json.dumps(st) if a.json else "\n".join(f"{k:16s} {v}" for k, v in st.items()))
-    if a.action in ("arm", "disarm", "reset", "setpoint") and st.get("ConfigResult") != "ACCEPTED":
+    if a.action in ("arm", "disarm", "reset", "setpoint", "gains") and st.get("ConfigResult") != "ACCEPTED":
         return 1
     return 0
 
@@ -423,9 +431,12 @@ def build_parser() -> Parser:
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
 
-    c = sub.add_parser("ctl", help="operator host: arm, disarm, setpoint X, estop, reset, status")
-    c.add_argument("action", choices=["arm", "disarm", "setpoint", "estop", "reset", "status"])
+    c = sub.add_parser("ctl", help="operator host: arm, disarm, setpoint X, estop, reset, status, gains")
+    c.add_argument("action", choices=["arm", "disarm", "setpoint", "estop", "reset", "status", "gains"])
     c.add_argument("value", nargs="?", type=finite_float, help="setpoint in rad")
+    c.add_argument("--kp", type=finite_float, help="gains: N m/rad")
+    c.add_argument("--kv", type=finite_float, help="gains: N m s/rad")
+    c.add_argument("--kf", type=finite_float, action="append", help="gains: one per channel, in channel order (IDLE only)")
     c.add_argument("--timeout", type=positive_float, default=3.0, help="seconds to wait for the firmware")
     c.add_argument("--json", action="store_true")
     add_bus_arguments(c)

@@ -48,6 +48,23 @@ class Operator:
         # The FwStatus of the same batch (sent just before this FwTelemetry) carries the answer.
         return self.status(timeout_s)
 
+    def gains(self, kp: float, kv: float, kf: list[float], timeout_s: float = 2.0) -> dict[str, dict]:
+        """Stage kf1, kf2 (GainConfigKf), commit kp, kv, kf0 (GainConfig); the firmware takes the
+        gains whole or not at all.  GainConfig has no counter echo, so the answer is the
+        ConfigResult of the second FwStatus after the commit (one status cycle to act on it).
+        Each frame goes twice with successive counters: a new ctl process starts its counters
+        afresh, so the first may repeat the last one the firmware saw (dropped as a repeat);
+        the second then passes, and taking the same gains twice changes nothing."""
+        self._pump(lambda n, v: n == "FwStatus", timeout_s)  # the firmware is there
+        rest = list(kf[1:]) + [0.0] * (2 - len(kf[1:]))
+        for _ in range(2):
+            self.port.send("GainConfigKf", {"Kf1": rest[0], "Kf2": rest[1]})
+        for _ in range(2):
+            self.port.send("GainConfig", {"Kp": kp, "Kv": kv, "Kf0": kf[0] if kf else 0.0})
+        seen = [0]
+        self._pump(lambda n, v: n == "FwStatus" and (seen.__setitem__(0, seen[0] + 1) or seen[0] >= 2), timeout_s)
+        return self.status(timeout_s)
+
     def estop(self, timeout_s: float = 2.0) -> dict[str, dict]:
         """Three frames with successive counters (at least two pass a receiver's repeat check),
         then wait until the firmware reports ESTOP."""

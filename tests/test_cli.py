@@ -58,7 +58,9 @@ def test_bad_options_are_one_line_and_exit_2(args, needle):
      (["sim", "--driver", "canopen"], "driver"), (["sim", "--direct", "--driver", "odrive"], "--direct"),
      (["firmware", "--driver", "odrive", "--torque-cap", "0"], "torque-cap"),
      (["firmware", "--torque-cap", "25", "-i", "virtual", "-c", "x"], "only lower"),
-     (["firmware", "--driver", "odrive", "--node-id", "0", "--dry-run", "-i", "virtual", "-c", "x"], "EStop")],
+     (["firmware", "--driver", "odrive", "--node-id", "0", "--dry-run", "-i", "virtual", "-c", "x"], "EStop"),
+     (["ctl", "gains", "--kp", "1", "-i", "virtual", "-c", "x"], "--kv"), (["ctl", "arm", "--kp", "1", "-i", "virtual", "-c", "x"], "gains"),
+     (["rig", "--fault", "estop@1", "-i", "virtual", "-c", "x"], "ctl estop")],
 )
 def test_bad_driver_options_are_one_line_and_exit_2(args, needle):
     r = subprocess.run([sys.executable, "-m", "flexrig", *args], capture_output=True, text=True, timeout=120)

@@ -102,6 +102,10 @@ def test_ctl_reports_a_rejected_request(remote_bus, tmp_path):
         assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_VALUE"
         r = ctl(remote_bus, "reset")  # nothing to reset in IDLE
         assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_STATE"
+        r = ctl(remote_bus, "gains", "--kp", "0", "--kv", "5", "--kf", "100")  # kp must be > 0: rejected whole
+        assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_VALUE"
+        r = ctl(remote_bus, "gains", "--kp", "10", "--kv", "5", "--kf", "100")
+        assert r.returncode == 0 and json.loads(r.stdout)["ConfigResult"] == "ACCEPTED"
         r = ctl(remote_bus, "estop")
         assert r.returncode == 0 and json.loads(r.stdout)["FwState"] == "ESTOP" and "ESTOP" in json.loads(r.stdout)["Faults"]
         r = ctl(remote_bus, "reset")
