@@ -6,6 +6,7 @@ time all the sensor frames it needs have arrived (or after a wall-clock timeout,
 go stale).  Real time: both run their own absolute-deadline loops on the wall clock."""
 from __future__ import annotations
 
+import gc
 import json
 import math
 import signal
@@ -61,6 +62,14 @@ def _port(bus: can.BusABC, rig: Rig, node: str, log: str | None, threaded: bool)
     return Port(bus, codec, codec.messages_for(node), logger, threaded=threaded, channel_name=log_channel(bus))
 
 
+def freeze_heap() -> None:
+    """Before a real-time loop: collect once, then move every object made so far out of the
+    collector's view (gc.freeze), so a full collection no longer walks the start-up heap and
+    pauses the loop for tens of milliseconds.  The collector stays on for what the loop makes."""
+    gc.collect()
+    gc.freeze()
+
+
 def log_channel(bus: can.BusABC) -> str:
     """The channel column of a candump log: the bus's own name when it is one (vcan0), else can0."""
     ch = getattr(bus, "channel", None)
@@ -104,6 +113,8 @@ def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: 
         return stop.flag or (duration_s is not None and bool(started) and clock.now() - started[0] >= duration_s)
 
     fw.boot()
+    if realtime:
+        freeze_heap()
     try:
         loop.run(until=done)
     finally:
@@ -141,6 +152,7 @@ def run_rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float
 
     try:
         if realtime:
+            freeze_heap()
             clock, k = RealTimeClock(), 0
             while not finished():
                 clock.sleep_until(k * canrig.dt)

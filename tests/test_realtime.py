@@ -1,5 +1,6 @@
 """Real-time (wall-clock) operation on python-can's virtual bus: the firmware against
 cantools' own Tester, and the rig and firmware free-running side by side."""
+import gc
 import threading
 import time
 
@@ -86,6 +87,10 @@ def test_rig_and_firmware_free_running_in_real_time_regulate():
 
     rig_runner = Runner(Loop(RigLoop(), NoHw(), RealTimeClock(), 1000.0))
     fw_runner = Runner(loop)
+    # as a real-time process does (flexrig firmware/rig --realtime): the objects made so far (here
+    # the whole test session's) leave the collector's view, so no collection pauses the loops
+    gc.collect()
+    gc.freeze()
     rig_runner.start()
     fw_runner.start()
     try:
@@ -101,6 +106,7 @@ def test_rig_and_firmware_free_running_in_real_time_regulate():
         fw_runner.stop = rig_runner.stop = True
         fw_runner.join(5)
         rig_runner.join(5)
+        gc.unfreeze()
         for p in (port, rig_port, op):
             p.close()
         for b in buses:
