@@ -174,6 +174,7 @@ def bench_realtime(seconds: float) -> dict:
                 late[i] = clock.now() - k * 1e-3
                 k = max(k + 1, int(clock.now() / 1e-3) + 1) if late[i] >= 1e-3 else k + 1
             bare, bare_missed = _period_stats(late, 1e-3)
+            hw.read(0.0, 1e-3)  # drop the frames queued during the bare loop (the firmware was not reading)
             fw.boot()
             op.send("OperatorCommand", {"Request": 1, "Setpoint": 0.0})
             loop = Loop(fw, hw, RealTimeClock(), 1000.0)
