@@ -406,3 +406,17 @@ def test_dry_run_reports_each_device_and_sends_nothing(skip, ok):
         assert "IDLE" in rows["Heartbeat"]["value"] and "ready to arm: yes" in report["text"]
     else:
         assert "ready to arm: no" in report["text"]
+
+
+def test_dry_run_with_the_flexrig_driver_reports_its_motor_feedback():
+    channel = f"dryf-{time.monotonic_ns()}"
+    fw_bus = can.Bus(interface="virtual", channel=channel)
+    _, close = publishing_rig(channel, FLEX)
+    try:
+        good, report = dry_run(FLEX, fw_bus, 0.5)
+    finally:
+        close()
+        fw_bus.shutdown()
+    rows = {r["message"]: r for r in report["messages"]}
+    assert good and rows["MotorFeedback"]["status"] == "OK" and "theta" in rows["MotorFeedback"]["value"]
+    assert report["frames_sent"] == 0 and "driver flexrig" in report["text"]
