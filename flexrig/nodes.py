@@ -228,13 +228,9 @@ def dry_run(rig: Rig, bus: can.BusABC, listen_s: float, log: str | None = None) 
             if d is None:
                 row.update(status="MISSING", count=0)
             else:
-                span = d["last_s"] - d["first_s"]
-                rate = (d["count"] - 1) / span if d["count"] > 1 and span > 0 else None
-                age = t_end - d["last_s"]
-                stale = spec.cycle_s is not None and age > max(3 * spec.cycle_s, 0.05)
-                slow = spec.cycle_s is not None and (rate is None or rate < 0.5 / spec.cycle_s)
-                row.update(status="STALE" if stale else "SLOW" if slow else "OK", count=d["count"],
-                           rate_hz=round(rate, 1) if rate else None, age_ms=round(age * 1e3, 1), value=_describe(drv, name, d["values"]))
+                status, rate, age = feed_status(spec.cycle_s, d["count"], d["first_s"], d["last_s"], t_end)
+                row.update(status=status, count=d["count"], rate_hz=round(rate, 1) if rate else None, age_ms=round(age * 1e3, 1),
+                           value=_describe(drv, name, d["values"]))
             if row["required"] and row["status"] != "OK":
                 ok = False
             rows.append(row)
@@ -255,6 +251,22 @@ def dry_run(rig: Rig, bus: can.BusABC, listen_s: float, log: str | None = None) 
                     "frames_sent": port.sent, "text": "\n".join(lines)}
     finally:
         port.close(stop_logger=True)
+
+
+def feed_status(cycle_s: float | None, count: int, first_s: float, last_s: float, now_s: float) -> tuple[str, float | None, float]:
+    """(status, measured rate in Hz, age in s) of a message heard `count` times between first_s
+    and last_s: STALE when its last frame is older than 3 cycles (50 ms at least), SLOW below
+    half its DBC rate, else OK.  Event messages (no cycle) are OK whenever heard."""
+    span = last_s - first_s
+    rate = (count - 1) / span if count > 1 and span > 0 else None
+    age = now_s - last_s
+    if cycle_s is None:
+        return "OK", rate, age
+    if age > max(3 * cycle_s, 0.05):
+        return "STALE", rate, age
+    if rate is None or rate < 0.5 / cycle_s:
+        return "SLOW", rate, age
+    return "OK", rate, age
 
 
 def _num(v) -> str:

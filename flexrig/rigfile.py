@@ -211,9 +211,7 @@ def validate(rig: Rig) -> Rig:
     if d.profile == "flexrig" and d.watchdog_s == 0:
         raise RigFileError(f"{s} [driver].watchdog_s must be > 0 for the flexrig driver (its watchdog cannot be disabled)")
     try:
-        rig.codec()  # the driver's IDs must fit beside flexrig's
-        if d.profile == "flexrig" and rig.mounting != Mounting():
-            raise DriverSetupError("[mounting] applies to vendor drivers; the flexrig driver reports the hub angle itself")
+        rig.codec()  # the profile's own checks: its IDs beside flexrig's, its mounting
     except DriverSetupError as e:
         raise RigFileError(f"{s} [driver]: {e}") from None
     if len(rig.strain_gauges) > 2:

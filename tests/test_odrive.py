@@ -381,8 +381,8 @@ def publishing_rig(channel, rig, skip=()):
     return canrig, close
 
 
-@pytest.mark.parametrize("skip,ok", [((), True), (("StrainSample",), False), (("Heartbeat",), False)])
-def test_dry_run_reports_each_device_and_sends_nothing(skip, ok):
+@pytest.mark.parametrize("skip", [(), ("StrainSample",), ("Heartbeat",)])
+def test_dry_run_reports_each_device_and_sends_nothing(skip):
     channel = f"dry-{time.monotonic_ns()}"
     fw_bus, mon = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
     canrig, close = publishing_rig(channel, RIG, skip)
@@ -398,14 +398,31 @@ def test_dry_run_reports_each_device_and_sends_nothing(skip, ok):
     rig_ids = {RIG.codec().spec(n).frame_id for n in ("Heartbeat", "Get_Encoder_Estimates", "StrainSample", "TipAccel")}
     assert heard <= rig_ids and report["frames_sent"] == 0  # the bus carried only the devices' frames
     rows = {r["message"]: r for r in report["messages"]}
-    assert good is ok and report["ok"] is ok
+    assert report["ok"] is good
     for name in ("Heartbeat", "Get_Encoder_Estimates", "StrainSample"):
-        assert rows[name]["required"] and rows[name]["status"] == ("MISSING" if name in skip else "OK")
-    if not skip:
-        assert rows["Get_Encoder_Estimates"]["rate_hz"] > 200 and "theta" in rows["Get_Encoder_Estimates"]["value"]
-        assert "IDLE" in rows["Heartbeat"]["value"] and "ready to arm: yes" in report["text"]
+        assert rows[name]["required"]
+        if name in skip:
+            assert rows[name]["status"] == "MISSING" and rows[name]["count"] == 0
+        else:  # heard; whether at full rate depends on this machine's load (feed_status is tested exactly below)
+            assert rows[name]["count"] > 10 and rows[name]["status"] in ("OK", "SLOW")
+    assert "theta" in rows["Get_Encoder_Estimates"]["value"] and rows["TipAccel"]["required"] is False
+    if skip:
+        assert not good and "ready to arm: no" in report["text"]
     else:
-        assert "ready to arm: no" in report["text"]
+        assert "IDLE" in rows["Heartbeat"]["value"]
+        assert good is all(rows[n]["status"] == "OK" for n in ("Heartbeat", "Get_Encoder_Estimates", "StrainSample"))
+
+
+@pytest.mark.parametrize("count,first,last,now,status", [
+    (1001, 0.0, 1.0, 1.001, "OK"),      # 1 kHz, last frame 1 ms old
+    (401, 0.0, 1.0, 1.001, "SLOW"),     # 400 Hz < half of 1 kHz
+    (1001, 0.0, 1.0, 1.2, "STALE"),     # last frame 200 ms old
+    (1, 0.5, 0.5, 0.51, "SLOW"),        # one frame: no rate
+])
+def test_feed_status_classifies_rate_and_age_against_the_dbc_cycle(count, first, last, now, status):
+    from flexrig.nodes import feed_status
+    assert feed_status(0.001, count, first, last, now)[0] == status
+    assert feed_status(None, count, first, last, now)[0] == "OK"  # an event message: heard is enough
 
 
 def test_dry_run_with_the_flexrig_driver_reports_its_motor_feedback():
@@ -418,5 +435,6 @@ def test_dry_run_with_the_flexrig_driver_reports_its_motor_feedback():
         close()
         fw_bus.shutdown()
     rows = {r["message"]: r for r in report["messages"]}
-    assert good and rows["MotorFeedback"]["status"] == "OK" and "theta" in rows["MotorFeedback"]["value"]
+    assert rows["MotorFeedback"]["count"] > 10 and "theta" in rows["MotorFeedback"]["value"]
+    assert good is all(r["status"] == "OK" for r in report["messages"] if r["required"])
     assert report["frames_sent"] == 0 and "driver flexrig" in report["text"]

@@ -19,10 +19,10 @@ class FlexrigDriver(DriverProfile):
     torque_signal = ("TorqueCommand", "TorqueCmd")
     motor_side = False
 
-    def __init__(self, setup, torque_limit_nm, codec):
+    @classmethod
+    def check(cls, setup, codec) -> None:
         if setup.mounting != Mounting():
             raise DriverSetupError("[mounting] applies to vendor drivers; the flexrig driver reports the hub angle itself")
-        super().__init__(setup, torque_limit_nm, codec)
 
     def joint(self, t: float) -> JointReading:
         fb = self.sensors["MotorFeedback"]
