@@ -5,7 +5,7 @@ Marked `vcan`: the default run leaves them out (these machines' kernel has no CA
 project's VM: `python3 tools/vcan_vm.py -- .venv/bin/python -m pytest -m vcan` (what .ci/run does).
 vcan0 is created here if it does not exist; a host that cannot create it fails these tests, it
 does not skip them.  The scenarios are short: under the VM's emulated CPU a Python process takes
-some 20 s to start."""
+10-20 s to start."""
 import json
 import math
 import subprocess
