@@ -14,7 +14,7 @@ import can
 
 from firmware_model import Firmware, Loop, SimulatedClock
 from hal.bus import Port, open_logger
-from hal.codec import Codec
+from hal.codec import Codec, E2EReceiver
 from hal.drivers import profile_class
 from hal.firmware_io import FirmwareBus
 from sim_plant import build_model
@@ -75,13 +75,39 @@ def make_firmware(port: Port, rig: Rig) -> tuple[Firmware, FirmwareBus]:
     return fw, FirmwareBus(port, rig.channel_sources(), fw.handle, fw.status, driver=make_driver_profile(rig, port.codec))
 
 
+class SendOnlyPort:
+    """The embedded run's operator: it only sends (the ARM at t = 0, E-stops), so its bus is open
+    only while it does.  An open python-can virtual bus receives a copy of every frame on its
+    channel; one that nobody reads grows for the whole run, and the copies cost a quarter of it."""
+
+    def __init__(self, factory: Callable[[], can.BusABC], codec: Codec, logger: can.Listener | None):
+        self.factory, self.codec, self.logger = factory, codec, logger
+        self.rx = E2EReceiver(codec, set())  # it receives nothing: its counts stay zero
+        self.sent = self.send_errors = 0
+
+    def send(self, name: str, values: dict, t: float, repeat: int = 1) -> None:
+        bus = self.factory()
+        port = Port(bus, self.codec, set(), self.logger, channel_name="can0", log_received=False)
+        try:
+            for _ in range(repeat):
+                port.send(name, values, t)
+        finally:
+            self.sent += port.sent
+            self.send_errors += port.send_errors
+            port.close()
+            bus.shutdown()
+
+    def close(self) -> None:
+        pass
+
+
 @dataclass
 class EmbeddedRun:
     trajectory: Trajectory
     firmware: Firmware
     loop: Loop
     rig: CanRig
-    ports: dict[str, Port]
+    ports: dict[str, Port | SendOnlyPort]
     wall_s: float
 
 
@@ -97,11 +123,11 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
     channel = f"flexrig-{uuid.uuid4().hex[:8]}"
     factory = bus_factory or (lambda: can.Bus(interface="virtual", channel=channel))
     logger = open_logger(str(log_path)) if log_path else None
-    buses = [factory() for _ in range(3)]
+    buses = [factory() for _ in range(2)]
     ports = {
         "firmware": Port(buses[0], codec_fw, codec_fw.messages_for("FIRMWARE"), logger, channel_name="can0", log_received=False),
         "rig": Port(buses[1], codec_rig, codec_rig.messages_for(rig_node(rig)), logger, channel_name="can0", log_received=False),
-        "operator": Port(buses[2], codec_op, codec_op.messages_for("OPERATOR"), logger, channel_name="can0", log_received=False),
+        "operator": SendOnlyPort(factory, codec_op, logger),
     }
     try:
         canrig = make_rig(ports["rig"], rig, injections)
@@ -111,8 +137,7 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
         def advance(t: float) -> None:
             while estops and t + 1e-12 >= estops[0]:  # the operator's E-stop, as `flexrig ctl estop`
                 estops.pop(0)
-                for _ in range(3):
-                    ports["operator"].send("EStop", {"EStopActive": 1}, t)
+                ports["operator"].send("EStop", {"EStopActive": 1}, t, repeat=3)
             canrig.advance_to(t)
 
         loop = Loop(fw, hw, LockstepClock(advance), rig.run.rate_hz)
@@ -139,7 +164,7 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
     return EmbeddedRun(tr, fw, loop, canrig, ports, wall)
 
 
-def frame_counts(ports: dict[str, Port]) -> dict:
+def frame_counts(ports: dict) -> dict:
     sent = sum(p.sent for p in ports.values())
     received = sum(p.rx.stats.accepted for p in ports.values())
     dropped = {}
