@@ -87,16 +87,13 @@ def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: 
     flush_every = max(1, int(rig.run.rate_hz))
     loop = Loop(fw, hw, clock, rig.run.rate_hz, keep=10_000)
 
-    def tick_io() -> None:
+    refused = [""]
+
+    def after_tick() -> None:
         if stream is not None:
             stream.write(fw.last_record, loop.stats.last())
         if loop.stats.ticks % flush_every == 0:
             flush_logger(port.logger)  # at least once a second of loop time
-
-    refused = [""]
-
-    def after_tick() -> None:
-        tick_io()
         if fw.refusal != refused[0]:  # say why an arm request was refused, once per new reason
             refused[0] = fw.refusal
             if fw.refusal:

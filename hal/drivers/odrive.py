@@ -81,10 +81,13 @@ class ODriveDriver(DriverProfile):
     def joint(self, t: float) -> JointReading:
         enc, hb = self.sensors["Get_Encoder_Estimates"], self.sensors["Heartbeat"]
         m = self.mounting
-        hb_fresh = hb.updates > 0 and hb.age(t) <= HEARTBEAT_STALE_CYCLES * self.heartbeat_cycle_s + 1e-9
+        hb_fresh = hb.updates > 0 and not self._heartbeat_stale(t)
         err = int(hb.get("Axis_Error", 0)) if hb.updates else 0
         return JointReading(m.hub_angle_rad(enc.get("Pos_Estimate")), m.hub_velocity_rad_s(enc.get("Vel_Estimate")), enc.age(t),
                             fault=not hb_fresh or err != 0, ready=hb_fresh and int(hb.get("Axis_State", 0)) == AXIS_CLOSED_LOOP)
+
+    def _heartbeat_stale(self, t: float) -> bool:
+        return self.sensors["Heartbeat"].age(t) > HEARTBEAT_STALE_CYCLES * self.heartbeat_cycle_s + 1e-9
 
     def write(self, port: Port, t: float, torque_nm: float, state: State) -> bool:
         live = state in (State.ARMED, State.RUNNING)
@@ -126,7 +129,7 @@ class ODriveDriver(DriverProfile):
         n = self.setup.node_id
         if not hb.updates:
             return f"no Heartbeat from ODrive node {n} (ID {self.codec.spec('Heartbeat').frame_id:#05x})"
-        if hb.age(t) > HEARTBEAT_STALE_CYCLES * self.heartbeat_cycle_s + 1e-9:
+        if self._heartbeat_stale(t):
             return f"ODrive node {n}: Heartbeat is {hb.age(t):.3f} s old"
         err = int(hb.get("Axis_Error", 0))
         if err:
