@@ -68,10 +68,11 @@ class Gains:
         _positive("kv", self.kv_nms_per_rad, "N m s/rad")
         if not isinstance(self.channels, tuple) or not all(isinstance(c, Channel) for c in self.channels):
             raise ConfigError("channels must be a tuple of Channel")
+        object.__setattr__(self, "_kf", tuple(c.kf for c in self.channels))  # read every tick: built once
 
     @property
     def kf(self) -> tuple[float, ...]:
-        return tuple(c.kf for c in self.channels)
+        return self._kf
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from enum import IntEnum
+from typing import NamedTuple
 
 from .config import ConfigError, FirmwareConfig, Gains
 from .faults import LATCHING, Fault, describe
@@ -16,9 +17,12 @@ from .states import Event, State, next_state
 from .telemetry import TickRecord
 
 
-@dataclass(frozen=True, slots=True)
-class Inputs:
-    """The latest samples and their ages (s) at the tick's start."""
+class Inputs(NamedTuple):
+    """The latest samples and their ages (s) at the tick's start.
+
+    The per-tick value types are NamedTuples: immutable like a frozen dataclass, and built in a
+    quarter of the time (a frozen dataclass sets each field through object.__setattr__; seven of
+    them a tick were a fifth of the tick budget)."""
 
     theta_rad: float
     thetadot_rad_s: float
@@ -31,8 +35,7 @@ class Inputs:
     driver_ready: bool = True  # the driver is in its torque-applying state (a vendor drive: closed loop)
 
 
-@dataclass(frozen=True, slots=True)
-class Command:
+class Command(NamedTuple):
     torque_nm: float
     state: State
     faults: Fault
@@ -94,6 +97,8 @@ class Firmware:
         self.overruns = 0
         n = len(self.gains.channels)
         self.ch_active = [True] * n  # channels in service
+        self._all_in_service = True  # all of ch_active (kept with it: the healthy tick's shortcut)
+        self._full_fade = (1.0,) * n
         self._ch_dropped_at = [0.0] * n
         self._ch_healthy_since: list[float | None] = [None] * n
         self.channel_flags = Fault.NONE  # CHANNEL_FLAGS now (not latched)
@@ -264,6 +269,9 @@ class Firmware:
     def _channel_health(self, t: float, problems: list[Fault]) -> tuple[float, ...]:
         """Take failing channels out of service and return healthy ones after channel_recover_s;
         returns each channel's fade factor (1 in service, falling to 0 over channel_fade_s)."""
+        if self._all_in_service and not any(problems):  # the healthy tick: nothing to change
+            self.channel_flags = Fault.NONE
+            return self._full_fade
         cfg = self.config
         flags = Fault.NONE
         fade = []
@@ -284,6 +292,7 @@ class Firmware:
         if any(not a and c.kf > 0 for a, c in zip(self.ch_active, self.gains.channels)):
             flags |= Fault.DEGRADED
         self.channel_flags = flags
+        self._all_in_service = all(self.ch_active)
         return tuple(fade)
 
     def _fault(self, flags: Fault) -> None:
@@ -314,7 +323,7 @@ class Firmware:
             meas = Measurement(inp.theta_rad, inp.thetadot_rad_s, f)
             self.law_state, out = control_step(
                 self.law_state, meas, self.theta_f, self.gains, self.config.limits.torque_limit_nm, period, self.config.accumulation,
-                tuple(self.ch_active), fade,
+                None if self._all_in_service else tuple(self.ch_active), fade,
             )
             if out.valid:
                 tau = out.tau_nm

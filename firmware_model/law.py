@@ -26,13 +26,12 @@ is O(dt) per unit time), which is why it is not the default.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from .config import Gains
 
 
-@dataclass(frozen=True, slots=True)
-class LawState:
+class LawState(NamedTuple):
     """Accumulators, the previous sample the next increment needs, and each channel's last term
     (what fades out if the channel is taken out of service)."""
 
@@ -50,8 +49,7 @@ class LawState:
                    terms=(0.0,) * n_channels)
 
 
-@dataclass(frozen=True, slots=True)
-class Measurement:
+class Measurement(NamedTuple):
     """Plain values in SI units: the hub angle, its rate and one f_i per channel."""
 
     theta_rad: float
@@ -59,8 +57,7 @@ class Measurement:
     f: tuple[float, ...] = ()
 
 
-@dataclass(frozen=True, slots=True)
-class LawOutput:
+class LawOutput(NamedTuple):
     tau_raw_nm: float  # before saturation
     tau_nm: float  # saturated to the torque limit
     v_ctrl: float  # kp/2 e^2 + sum kf_i/2 I_i^2: the controller's part of V
@@ -92,28 +89,32 @@ def control_step(
     exactly the law and the identity of the module docstring."""
     kf = gains.kf
     n = len(kf)
+    theta, thetadot, fs = meas
+    if len(fs) != n or not (math.isfinite(theta) and math.isfinite(thetadot)):
+        return state, _INVALID
+    integrals0, prev_theta, prev_thetadot, prev_f, primed, was, old_terms = state
     if active is None:
         active = (True,) * n
-    if len(meas.f) != n or not (math.isfinite(meas.theta_rad) and math.isfinite(meas.thetadot_rad_s)):
-        return state, _INVALID
-    if not all(math.isfinite(v) for v, a in zip(meas.f, active) if a):
-        return state, _INVALID
-    was = state.active or (True,) * n
-    prev_f = state.prev_f or (0.0,) * n
-    if state.primed:
-        step = meas.theta_rad - state.prev_theta if accumulation == "increment" else state.prev_thetadot * dt
+    for v, a in zip(fs, active):
+        if a and not math.isfinite(v):
+            return state, _INVALID
+    was = was or (True,) * n
+    prev_f = prev_f or (0.0,) * n
+    old_terms = old_terms or (0.0,) * n
+    if primed:
+        step = theta - prev_theta if accumulation == "increment" else prev_thetadot * dt
     else:
         step = 0.0
-    e = meas.theta_rad - theta_f
+    e = theta - theta_f
     kp = gains.kp_nm_per_rad
+    kv = gains.kv_nms_per_rad
     strain_term = v_int = curv = 0.0
     integrals, terms, f_used = [], [], []
-    old_terms = state.terms or (0.0,) * n
     for i in range(n):
-        k, I = kf[i], state.integrals[i]
+        k, I = kf[i], integrals0[i]
         if active[i]:
             I = I + prev_f[i] * step if was[i] else 0.0  # back in service: restart from I = 0
-            f = meas.f[i]
+            f = fs[i]
             term = k * f * I
             curv += k * f * f
             strain_term += term
@@ -124,17 +125,10 @@ def control_step(
         integrals.append(I)
         terms.append(term)
         f_used.append(f)
-    tau_raw = -kp * e - gains.kv_nms_per_rad * meas.thetadot_rad_s - strain_term
+    tau_raw = -kp * e - kv * thetadot - strain_term
     if not math.isfinite(tau_raw):  # e.g. an accumulator driven to overflow: refuse, never output it
         return state, _INVALID
     tau = min(max(tau_raw, -torque_limit), torque_limit)
-    out = LawOutput(
-        tau_raw_nm=tau_raw,
-        tau_nm=tau,
-        v_ctrl=0.5 * kp * e * e + 0.5 * v_int,
-        dt_margin=1.0 - dt * (kp + curv) / (2.0 * gains.kv_nms_per_rad),
-        saturated=tau != tau_raw,
-        valid=True,
-    )
-    new_state = LawState(tuple(integrals), meas.theta_rad, meas.thetadot_rad_s, tuple(f_used), True, tuple(active), tuple(terms))
+    out = LawOutput(tau_raw, tau, 0.5 * kp * e * e + 0.5 * v_int, 1.0 - dt * (kp + curv) / (2.0 * kv), tau != tau_raw, True)
+    new_state = LawState(tuple(integrals), theta, thetadot, tuple(f_used), True, tuple(active), tuple(terms))
     return new_state, out

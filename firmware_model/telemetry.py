@@ -2,12 +2,10 @@
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass
-from typing import IO, Iterable
+from typing import IO, Iterable, NamedTuple
 
 
-@dataclass(frozen=True, slots=True)
-class TickRecord:
+class TickRecord(NamedTuple):
     t_s: float
     state: int
     faults: int

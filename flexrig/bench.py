@@ -22,6 +22,7 @@ from sim_plant import build_model
 from sim_plant.direct import IvpPlant, ZohPlant, run_direct
 from sim_plant.sweep import Case, run_batch
 
+from .nodes import freeze_heap
 from .rigfile import load_rig
 from .simrun import make_firmware, run_embedded
 
@@ -55,21 +56,26 @@ def bench_tick(n: int) -> dict:
     fw.boot()
     fw.arm()
     src = Codec()
-    frames = []
-    for k in range(n):
+
+    def frames(k: int) -> list[can.Message]:  # what the rig would send for tick k
         th = 0.5 * k / n
-        frames.append([can.Message(arbitration_id=fid, data=p, is_extended_id=False) for fid, p in (
+        return [can.Message(arbitration_id=fid, data=p, is_extended_id=False) for fid, p in (
             src.encode("MotorFeedback", {"EncoderAngle": th, "HubVelocity": 0.3, "DriverStatus": 1}),
-            src.encode("StrainSample", {"Strain0": 100.0 * np.sin(k / 50), "Strain1": 0.0, "AmpStatus": 0}))])
+            src.encode("StrainSample", {"Strain0": 100.0 * np.sin(k / 50), "Strain1": 0.0, "AmpStatus": 0}))]
+
     times = np.empty(n)
     pc = time.perf_counter
+    freeze_heap()  # the real-time firmware process's collector policy (flexrig.nodes)
+    gc.disable()
     for k in range(n):
-        bus.queue.extend(frames[k])
+        bus.queue.extend(frames(k))  # made outside the timed part, as a rig would
         t = k * 1e-3
         t0 = pc()
         cmd = fw.update(t, 1e-3, hw.read(t, 1e-3))
         port.send("TorqueCommand", {"TorqueCmd": cmd.torque_nm, "DriveEnable": 1}, t)
         times[k] = pc() - t0
+    gc.enable()
+    gc.unfreeze()
     # baseline: the pure control law alone, same inputs
     g = rig.firmware.gains
     st = LawState.zero(1)

@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import argparse
 import time
-from typing import Iterator
-
 import can
 import can.cli
 
@@ -117,24 +115,32 @@ class Port:
             self.recv_errors += 1
             return None
 
-    def _raw(self) -> Iterator[can.Message]:
-        yield from self._pending
-        self._pending.clear()
-        while (m := self._recv_one(0.0)) is not None:
-            yield m
-
-    def poll(self, t: float | None = None) -> Iterator[tuple[str, dict]]:
+    def poll(self, t: float | None = None) -> list[tuple[str, dict]]:
         """Every pending frame that passes the E2E checks, decoded; drops are counted in rx.stats."""
-        for m in self._raw():
+        out = []
+        frames = self._pending
+        if frames:
+            self._pending = []
+        log = self.logger if self.log_received and self._notifier is None else None
+        decode = self.rx.decode
+        i = 0
+        while True:
+            if i < len(frames):
+                m = frames[i]
+                i += 1
+            else:
+                m = self._recv_one(0.0)
+                if m is None:
+                    return out
             if m.is_error_frame or m.is_remote_frame:
                 continue
-            if self.logger is not None and self.log_received and self._notifier is None:
+            if log is not None:
                 if t is not None:
                     m.timestamp = t
-                self.logger.on_message_received(m)
-            r = self.rx.decode(m.arbitration_id, bytes(m.data), m.is_extended_id)
-            if r is not None and not isinstance(r, Drop):
-                yield r
+                log.on_message_received(m)
+            r = decode(m.arbitration_id, m.data, m.is_extended_id)
+            if r is not None and r.__class__ is not Drop:
+                out.append(r)
 
     def wait(self, timeout: float) -> bool:
         """Block until a frame is pending (or timeout s pass); True if one is."""

@@ -72,6 +72,7 @@ class MessageSpec:
     message: cantools.database.can.Message
     ranges: dict[str, tuple[float, float]]
     e2e: bool = True  # has the profile-2 CRC and AliveCounter (a vendor protocol such as ODrive's has not)
+    zeros: dict[str, float] = field(default_factory=dict)  # every signal at 0: what encode() starts from
 
 
 @dataclass
@@ -110,6 +111,7 @@ class Codec:
                 message=m,
                 ranges={s.name: (float(s.minimum), float(s.maximum)) for s in m.signals},
                 e2e={CRC, COUNTER} <= {s.name for s in m.signals},
+                zeros={s.name: 0 for s in m.signals},
             )
             self.by_name[m.name] = spec
             self.by_id[m.frame_id] = spec
@@ -162,14 +164,17 @@ class Codec:
         Values outside a signal's DBC range are clipped to it (a sensor saturates, it does not
         wrap); a non-finite value is a programming error upstream and raises ValueError."""
         spec = self.by_name[name]
-        data = {CRC: 0, COUNTER: self._tx_counter[name]} if spec.e2e else {}
+        data = spec.zeros.copy()
+        if spec.e2e:
+            data[COUNTER] = self._tx_counter[name]
+        ranges = spec.ranges
         for sig, v in values.items():
-            if not math.isfinite(v):
-                raise ValueError(f"{name}.{sig}: cannot encode non-finite value {v!r}")
-            lo, hi = spec.ranges[sig]
-            data[sig] = lo if v < lo else hi if v > hi else v
-        for sig in spec.ranges:
-            data.setdefault(sig, 0)
+            lo, hi = ranges[sig]
+            if not lo <= v <= hi:  # (the DBC's ranges are finite, so NaN and inf always land here)
+                if not math.isfinite(v):
+                    raise ValueError(f"{name}.{sig}: cannot encode non-finite value {v!r}")
+                v = lo if v < lo else hi
+            data[sig] = v
         self._tx_counter[name] = (self._tx_counter[name] + 1) & 0xF
         # strict=False: every value was clipped to its DBC range just above, so cantools' own range
         # check would only repeat that work (it is 60 % of the encode time).

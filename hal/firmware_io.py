@@ -60,22 +60,15 @@ class FirmwareBus:
     def read(self, t: float, period: float) -> Inputs:
         self._ingest(t)
         j = self.driver.joint(t)
-        f, ages = [], []
+        f, ages, valid = [], [], []
         for ch in self.channels:
             s = self.sensors[ch.message]
-            f.append(s.get(ch.signal) * ch.scale)
-            ages.append(s.age(t))
-        return Inputs(
-            theta_rad=j.theta_rad,
-            thetadot_rad_s=j.thetadot_rad_s,
-            joint_age_s=j.age_s,
-            f=tuple(f),
-            f_age_s=tuple(ages),
-            driver_fault=j.fault,
-            driver_ready=j.ready,
-            f_valid=tuple(ch.status_signal is None or self.sensors[ch.message].get(ch.status_signal, 0) == 0 for ch in self.channels),
-            bus_fault=self.failed_ticks >= self.bus_fault_ticks,
-        )
+            v = s.values
+            f.append(float(v.get(ch.signal, math.nan)) * ch.scale)
+            ages.append(t - s.seen_t)
+            valid.append(ch.status_signal is None or v.get(ch.status_signal, 0) == 0)
+        return Inputs(j.theta_rad, j.thetadot_rad_s, j.age_s, tuple(f), tuple(ages), j.fault, tuple(valid),
+                      self.failed_ticks >= self.bus_fault_ticks, j.ready)
 
     def _operator(self, name: str, v: dict, t: float) -> None:
         self.requests += 1

@@ -186,7 +186,7 @@ def test_bus_errors_are_retried_then_fault_never_raise():
     bus.fail = True  # from here every send raises, as on bus-off
     for k in range(1, 6):
         t = k * 1e-3
-        inp = replace(good, bus_fault=hw.read(t, 1e-3).bus_fault)  # the hal's verdict on the bus
+        inp = good._replace(bus_fault=hw.read(t, 1e-3).bus_fault)  # the hal's verdict on the bus
         hw.write(t, 1e-3, fw.update(t, 1e-3, inp))
     assert port.send_errors >= 3 * (1 + port.send_retries)
     assert fw.state is State.FAULT and Fault.BUS_ERROR in fw.faults

@@ -13,6 +13,7 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 from firmware_model import State
 
@@ -86,8 +87,7 @@ class DriverSetup:
     mounting: Mounting = Mounting()
 
 
-@dataclass(frozen=True, slots=True)
-class JointReading:
+class JointReading(NamedTuple):
     theta_rad: float
     thetadot_rad_s: float
     age_s: float

@@ -2,6 +2,8 @@
 DriveEnable, both E2E protected.  The default profile."""
 from __future__ import annotations
 
+import math
+
 from firmware_model import State
 
 from ..bus import Port
@@ -26,8 +28,9 @@ class FlexrigDriver(DriverProfile):
 
     def joint(self, t: float) -> JointReading:
         fb = self.sensors["MotorFeedback"]
-        return JointReading(fb.get("EncoderAngle"), fb.get("HubVelocity"), fb.age(t),
-                            int(fb.get("DriverStatus", 0)) in DRIVER_FAULT_STATES, True)
+        v = fb.values
+        return JointReading(float(v.get("EncoderAngle", math.nan)), float(v.get("HubVelocity", math.nan)), t - fb.seen_t,
+                            v.get("DriverStatus", 0) in DRIVER_FAULT_STATES, True)
 
     def write(self, port: Port, t: float, torque_nm: float, state: State) -> bool:
         return port.send("TorqueCommand", {"TorqueCmd": torque_nm, "DriveEnable": int(state is State.RUNNING)}, t)
