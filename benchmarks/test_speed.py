@@ -2,14 +2,17 @@
 
     .venv/bin/python -m pytest benchmarks --benchmark-only
 """
+import can
 import numpy as np
 
 from firmware_model import Channel, LawState, Measurement, control_step
 from flexrig.bench import bench_tick
 from flexrig.rigfile import load_rig
 from hal.codec import Codec, E2EReceiver
+from hal.lockstep_bus import LockstepBus
 from sim_plant import build_model
-from sim_plant.direct import IvpPlant, ZohPlant
+from sim_plant.direct import IvpPlant, ZohPlant, run_direct
+from sim_plant.direct_jit import run_direct_compiled
 from sim_plant.sweep import Case, run_batch
 
 RIG = load_rig(None)
@@ -52,3 +55,30 @@ def test_sweep_1000_cases_100_ticks(benchmark):
     benchmark.pedantic(run_batch, args=(cases, 0.1), rounds=3)
 
 
+
+
+def test_virtual_bus_send_receive_stock(benchmark):
+    _send_receive(benchmark, lambda ch: can.Bus(interface="virtual", channel=ch))
+
+
+def test_virtual_bus_send_receive_lockstep(benchmark):
+    _send_receive(benchmark, lambda ch: LockstepBus(channel=ch))
+
+
+def _send_receive(benchmark, make):
+    a, b = make("bench-sr"), make("bench-sr")
+    msg = can.Message(arbitration_id=0x100, data=b"12345678", is_extended_id=False)
+    try:
+        benchmark(lambda: (a.send(msg), b.recv(0), b.recv(0)))  # a frame, then the empty poll that ends a drain
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_direct_10s_firmware_object(benchmark):
+    benchmark.pedantic(run_direct, args=(MODEL, RIG.firmware, 10.0), rounds=3)
+
+
+def test_direct_10s_compiled(benchmark):
+    run_direct_compiled(MODEL, RIG.firmware, 0.01)  # compile outside the timing
+    benchmark.pedantic(run_direct_compiled, args=(MODEL, RIG.firmware, 10.0), rounds=5)

@@ -87,8 +87,46 @@ def bench_tick(n: int) -> dict:
         law[k] = pc() - t0
     state, faults = fw.state.name, str(fw.faults)
     bus.shutdown()
+    same = same_work_loop(pct(times, 50), n)
     return {"tick_us_median": pct(times, 50) * 1e6, "tick_us_p99": pct(times, 99) * 1e6,
-            "law_only_us_median": pct(law, 50) * 1e6, "tick_state": state, "tick_faults": faults}
+            "law_only_us_median": pct(law, 50) * 1e6, "tick_state": state, "tick_faults": faults,
+            "tick_baseline_same_work_us_median": pct(same, 50) * 1e6, "tick_baseline_same_work_us_p99": pct(same, 99) * 1e6}
+
+
+def _spin(n: int) -> float:
+    s = 0.0
+    for i in range(n):
+        s += i * 0.5
+    return s
+
+
+def same_work_loop(median_s: float, n: int) -> np.ndarray:
+    """The p99 floor of this machine for a piece of work as long as the tick: a fixed arithmetic
+    loop calibrated to the tick's median, timed the same way, under the same collector policy.
+    Whatever it shows above its median (interrupts, the hypervisor) no tick code can avoid."""
+    pc = time.perf_counter
+    reps = 100
+    t0 = pc()
+    for _ in range(50):
+        _spin(reps)
+    reps = max(1, int(reps * median_s / ((pc() - t0) / 50)))
+    for _ in range(3):  # refine the calibration on medians
+        trial = np.empty(200)
+        for k in range(200):
+            t0 = pc()
+            _spin(reps)
+            trial[k] = pc() - t0
+        reps = max(1, int(reps * median_s / float(np.median(trial))))
+    out = np.empty(n)
+    freeze_heap()
+    gc.disable()
+    for k in range(n):
+        t0 = pc()
+        _spin(reps)
+        out[k] = pc() - t0
+    gc.enable()
+    gc.unfreeze()
+    return out
 
 
 @contextmanager
@@ -203,15 +241,34 @@ def bench_realtime(seconds: float) -> dict:
 
 
 def bench_lockstep(seconds: float) -> dict:
+    """Simulated seconds per wall second: over the bus (the embedded run's LockstepBus, and
+    python-can's stock VirtualBus as the baseline), and direct (the compiled engine, and the
+    firmware object as the baseline)."""
     rig = load_rig(None)
-    t0 = time.perf_counter()
-    run_embedded(rig, seconds)
-    bus = seconds / (time.perf_counter() - t0)
+    channel = f"bench-{os.getpid()}"
+    stock_bus = lambda: can.Bus(interface="virtual", channel=channel)  # noqa: E731
+    run_embedded(rig, min(seconds, 1.0))  # warm-up: a process's first run pays its page faults
+    rates: dict = {None: [], stock_bus: []}
+    for factory in (None, stock_bus, None, stock_bus):  # interleaved, so drifts in the host's speed hit both
+        t0 = time.perf_counter()
+        run_embedded(rig, seconds, bus_factory=factory)
+        rates[factory].append(seconds / (time.perf_counter() - t0))
+    bus, stock = (float(np.median(r)) for r in rates.values())
     model = build_model(rig.plant, "amm", 4)
     t0 = time.perf_counter()
     run_direct(model, rig.firmware, seconds)
-    direct = seconds / (time.perf_counter() - t0)
-    return {"lockstep_rtf_bus": bus, "lockstep_rtf_direct": direct}
+    firmware = seconds / (time.perf_counter() - t0)
+    out = {"lockstep_rtf_bus": bus, "lockstep_rtf_bus_stock_virtual": stock, "lockstep_rtf_direct_firmware": firmware,
+           "lockstep_rtf_direct": firmware, "lockstep_direct_engine": "firmware"}
+    from sim_plant.direct_jit import in_scope, run_direct_compiled
+
+    if in_scope(rig.firmware):
+        run_direct_compiled(model, rig.firmware, 0.01)  # compile (or load from numba's cache)
+        t0 = time.perf_counter()
+        done = run_direct_compiled(model, rig.firmware, seconds)
+        if done is not None:
+            out.update(lockstep_rtf_direct=seconds / (time.perf_counter() - t0), lockstep_direct_engine="compiled")
+    return out
 
 
 def bench_zoh(seconds: float) -> dict:
@@ -294,11 +351,14 @@ def run(quick: bool) -> dict:
 
 def format_table(r: dict) -> str:
     rows = [
-        ("firmware tick (median / p99)", f"{r['tick_us_median']:.1f} / {r['tick_us_p99']:.1f} us", f"law alone {r['law_only_us_median']:.1f} us"),
+        ("firmware tick (median / p99)", f"{r['tick_us_median']:.1f} / {r['tick_us_p99']:.1f} us",
+         f"law alone {r['law_only_us_median']:.1f} us; same-length fixed work {r['tick_baseline_same_work_us_median']:.1f} / "
+         f"{r['tick_baseline_same_work_us_p99']:.1f} us"),
         ("real-time period error p99", f"{r['rt_period_err_us_p99']:.1f} us, {r['rt_missed']} missed",
          f"bare loop {r['rt_baseline_period_err_us_p99']:.1f} us, {r['rt_baseline_missed']} missed"),
-        ("lockstep over the bus", f"{r['lockstep_rtf_bus']:.1f}x real time", "real time 1x"),
-        ("lockstep direct", f"{r['lockstep_rtf_direct']:.1f}x real time", "real time 1x"),
+        ("lockstep over the bus", f"{r['lockstep_rtf_bus']:.1f}x real time", f"python-can's stock VirtualBus {r['lockstep_rtf_bus_stock_virtual']:.1f}x"),
+        ("lockstep direct", f"{r['lockstep_rtf_direct']:.0f}x real time ({r['lockstep_direct_engine']})",
+         f"firmware object {r['lockstep_rtf_direct_firmware']:.1f}x"),
         ("plant stepping, ZOH vs RK45", f"{r['zoh_speedup_vs_rk45']:.0f}x faster, err {r['zoh_max_err']:.1e} rad", f"RK45 err {r['rk45_max_err']:.1e} rad"),
         ("bus load at 1 Mbit/s", f"{r['bus_load_pct']['1000000']} %", "limit 50 %"),
         ("sweep", f"{r['sweep_case_ticks_per_s']:.2e} case-ticks/s", f"numpy kernel {r['sweep_numpy_case_ticks_per_s']:.2e}, "

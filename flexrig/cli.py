@@ -177,12 +177,23 @@ def cmd_sim(a) -> int:
         model = make_model(rig)
         for c in rig.firmware.gains.channels:
             model.output(c.kind, c.location_m)  # validates the location against the beam
-        run = run_direct(model, rig.firmware, rig.run.duration_s)
-        summ = metrics(run.trajectory)
-        summ.update(ticks=run.loop.stats.ticks, rate_hz=rig.run.rate_hz, overruns=run.loop.stats.overruns,
-                    final_state=run.firmware.state.name)
+        traj = None
+        if direct_engine(a.engine, rig) == "compiled":
+            from sim_plant.direct_jit import run_direct_compiled
+
+            traj = run_direct_compiled(model, rig.firmware, rig.run.duration_s)  # None: a tick left the healthy path
+        if traj is not None:
+            summ = metrics(traj)
+            summ.update(ticks=len(traj.t) - 1, rate_hz=rig.run.rate_hz, overruns=0, final_state="RUNNING", engine="compiled")
+        else:
+            run = run_direct(model, rig.firmware, rig.run.duration_s)
+            summ = metrics(run.trajectory)
+            summ.update(ticks=run.loop.stats.ticks, rate_hz=rig.run.rate_hz, overruns=run.loop.stats.overruns,
+                        final_state=run.firmware.state.name, engine="firmware")
         print_summary(summ, a.json)
         return 0
+    if a.engine != "auto":
+        raise UsageError("--engine chooses how --direct runs; the CAN rig always runs the firmware object")
     from hal.bus import open_bus
     from hal.busload import bus_load
 
@@ -207,6 +218,25 @@ def cmd_sim(a) -> int:
     write_outputs(out, run, summ)
     print_summary(summ, a.json)
     return 0
+
+
+COMPILED_MIN_TICKS = 60_000  # below this, importing numba costs more than the firmware object saves
+
+
+def direct_engine(choice: str, rig) -> str:
+    """--engine auto: the compiled loop for long runs when numba is installed and the run is in its
+    scope (sim_plant.direct_jit), else the firmware object; 'compiled' without numba is an error."""
+    import importlib.util
+
+    if choice == "firmware" or rig.firmware.limits.torque_limit_nm is None:
+        return "firmware"  # (with no torque limit the firmware refuses to arm: the firmware object says so)
+    has_numba = importlib.util.find_spec("numba") is not None
+    if choice == "compiled":
+        if not has_numba:
+            raise UsageError("--engine compiled needs numba (pip install 'flexrig[fast]')")
+        return "compiled"
+    long_run = rig.run.duration_s * rig.run.rate_hz >= COMPILED_MIN_TICKS
+    return "compiled" if long_run and has_numba else "firmware"
 
 
 def fresh_out_dir() -> Path:
@@ -370,6 +400,10 @@ def build_parser() -> Parser:
 
     s = sub.add_parser("sim", help="the rig and the firmware over CAN in one process (lockstep), or --direct")
     s.add_argument("--direct", action="store_true", help="in-process, no bus (the fast path for studies)")
+    s.add_argument("--engine", choices=("auto", "firmware", "compiled"), default="auto",
+                   help="with --direct: the firmware object, or the compiled loop (numba; the same trajectory, "
+                        "falls back to the firmware object if a tick leaves the healthy path); auto: compiled "
+                        f"from {COMPILED_MIN_TICKS} ticks when numba is installed")
     s.add_argument("--rig", help="rig file (TOML); default: the paper's kf = 500 case")
     s.add_argument("--out", help="output folder (default: a fresh sim-out-* folder here)")
     s.add_argument("--kp", type=finite_float, help="N m/rad (default 14.58)")

@@ -17,6 +17,7 @@ from hal.bus import Port, open_logger
 from hal.codec import Codec, E2EReceiver
 from hal.drivers import profile_class
 from hal.firmware_io import FirmwareBus
+from hal.lockstep_bus import LockstepBus
 from sim_plant import build_model
 from sim_plant.direct import firmware_integrals
 from sim_plant.rig import CanRig
@@ -121,7 +122,7 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
     codec_fw, codec_rig, codec_op = rig.codec(), rig.codec(), rig.codec()  # each node keeps its own counters
     check_torque_range(rig, codec_fw)
     channel = f"flexrig-{uuid.uuid4().hex[:8]}"
-    factory = bus_factory or (lambda: can.Bus(interface="virtual", channel=channel))
+    factory = bus_factory or (lambda: LockstepBus(channel=channel))
     logger = open_logger(str(log_path)) if log_path else None
     buses = [factory() for _ in range(2)]
     ports = {

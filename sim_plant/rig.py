@@ -150,6 +150,8 @@ class CanRig:
         self.injected_frames = 0
 
     def _on(self, kind: str) -> bool:
+        if not self.injections:  # the usual case, asked several times a frame
+            return False
         return any(i.kind == kind and i.active(self.t) for i in self.injections)
 
     @property
@@ -198,6 +200,10 @@ class CanRig:
 
     def _emit(self, name: str, fid: int, payload: bytes) -> None:
         """Send one device frame through whatever faults are injected."""
+        if not self.injections:
+            self._last_payload[name] = (fid, payload)
+            self.port.send_raw(fid, payload, self.t)
+            return
         lost = {self.driver.joint_message: "encoder-loss", "StrainSample": "strain-loss", "TipAccel": "accel-loss"}.get(name)
         if lost and self._on(lost):
             return
@@ -255,7 +261,7 @@ class CanRig:
         if c.noise_m_s2:
             a += self.rng.normal(0.0, c.noise_m_s2)
         over = abs(a) > c.range_m_s2
-        a = self.accel_delay(float(np.clip(a, -c.range_m_s2, c.range_m_s2)))
+        a = self.accel_delay(min(max(a, -c.range_m_s2), c.range_m_s2))
         return {"TipAcceleration": a, "AccelStatus": 1 if over else 0}
 
     def trajectory_arrays(self):

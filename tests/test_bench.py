@@ -6,7 +6,9 @@ import sys
 
 KEYS = ["tick_us_median", "tick_us_p99", "rt_period_err_us_p99", "rt_baseline_period_err_us_p99", "rt_missed", "rt_baseline_missed",
         "lockstep_rtf_bus", "lockstep_rtf_direct", "zoh_speedup_vs_rk45", "zoh_max_err", "rk45_max_err", "bus_load_pct",
-        "sweep_case_ticks_per_s", "sim_peak_rss_mb"]
+        "sweep_case_ticks_per_s", "sim_peak_rss_mb",
+        # the baselines beside them
+        "tick_baseline_same_work_us_p99", "lockstep_rtf_bus_stock_virtual", "lockstep_rtf_direct_firmware"]
 
 
 def test_bench_quick_reports_every_key():
@@ -18,3 +20,5 @@ def test_bench_quick_reports_every_key():
     assert set(out["bus_load_pct"]) == {"125000", "250000", "500000", "1000000"}
     assert out["zoh_max_err"] < out["rk45_max_err"]  # exact stepping is more accurate than RK45 at rtol 1e-6
     assert set(out["rt_privileges"]) == {"sched_fifo", "mlockall", "gc_disabled"}
+    assert out["lockstep_direct_engine"] == "compiled"  # numba is in the test extras, and the paper's case is in scope
+    assert out["tick_state"] == "RUNNING" and out["tick_faults"] == "0"  # the timed ticks were real control ticks

@@ -38,6 +38,22 @@ def test_sim_direct_feedback_option(capsys):
     assert json.loads(capsys.readouterr().out)["ticks"] == 2000
 
 
+def test_sim_direct_engines_agree(capsys):
+    pytest.importorskip("numba")
+    out = {}
+    for engine in ("firmware", "compiled"):
+        assert main(["sim", "--direct", "--json", "--duration", "3", "--engine", engine]) == 0
+        out[engine] = json.loads(capsys.readouterr().out)
+    fw, jit = out["firmware"], out["compiled"]
+    assert (fw.pop("engine"), jit.pop("engine")) == ("firmware", "compiled")
+    assert fw.keys() == jit.keys()
+    for k, v in fw.items():
+        if isinstance(v, float):
+            assert jit[k] == pytest.approx(v, rel=1e-9, abs=1e-12), k
+        else:
+            assert jit[k] == v, k
+
+
 @pytest.mark.parametrize(
     "args,needle",
     [(["--kp", "-1"], "kp"), (["--kv", "nan"], "kv"), (["--rate", "0"], "rate"), (["--duration", "-2"], "duration"),
@@ -56,6 +72,7 @@ def test_bad_options_are_one_line_and_exit_2(args, needle):
     "args,needle",
     [(["sim", "--driver", "odrive", "--node-id", "2"], "StrainSample"), (["sim", "--driver", "odrive", "--node-id", "99"], "node-id"),
      (["sim", "--driver", "canopen"], "driver"), (["sim", "--direct", "--driver", "odrive"], "--direct"),
+     (["sim", "--engine", "compiled"], "--engine"), (["sim", "--direct", "--engine", "jit"], "engine"),
      (["firmware", "--driver", "odrive", "--torque-cap", "0"], "torque-cap"),
      (["firmware", "--torque-cap", "25", "-i", "virtual", "-c", "x"], "only lower"),
      (["firmware", "--driver", "odrive", "--node-id", "0", "--dry-run", "-i", "virtual", "-c", "x"], "EStop"),
