@@ -9,7 +9,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from contextlib import contextmanager
 
 import can
 import numpy as np
@@ -22,7 +21,7 @@ from sim_plant import build_model
 from sim_plant.direct import IvpPlant, ZohPlant, run_direct
 from sim_plant.sweep import Case, run_batch
 
-from .nodes import freeze_heap
+from .realtime import freeze_heap, realtime_privileges
 from .rigfile import load_rig
 from .simrun import make_firmware, run_embedded
 
@@ -129,42 +128,6 @@ def same_work_loop(median_s: float, n: int) -> np.ndarray:
     return out
 
 
-@contextmanager
-def realtime_privileges():
-    """SCHED_FIFO, mlockall and gc off where Linux permits; reports which were in force."""
-    got = {"sched_fifo": False, "mlockall": False, "gc_disabled": False}
-    old_policy = None
-    try:
-        old_policy = os.sched_getscheduler(0), os.sched_getparam(0)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
-        got["sched_fifo"] = True
-    except (OSError, AttributeError):
-        pass
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        got["mlockall"] = libc.mlockall(3) == 0  # MCL_CURRENT | MCL_FUTURE
-    except OSError:
-        pass
-    gc.collect()
-    gc.freeze()
-    gc.disable()
-    got["gc_disabled"] = True
-    try:
-        yield got
-    finally:
-        gc.enable()
-        gc.unfreeze()
-        if got["sched_fifo"] and old_policy is not None:
-            try:
-                os.sched_setscheduler(0, old_policy[0], old_policy[1])
-            except OSError:
-                pass
-        if got["mlockall"]:
-            ctypes.CDLL(None).munlockall()
-
-
 def _period_stats(lateness: np.ndarray, period: float) -> tuple[dict, int]:
     """Period error = how late each tick started after its absolute deadline; missed = ticks
     that started a whole period or more late (their deadline was skipped)."""
@@ -194,22 +157,23 @@ def bench_realtime(seconds: float) -> dict:
         procs.append(subprocess.Popen([sys.executable, "-m", "flexrig", "rig", "--realtime", "-i", "remote", "-c", url, "--idle-exit", "30"],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         rig = load_rig(None)
-        bus = can.Bus(interface="remote", channel=url)
-        codec = Codec()
-        fw_port = Port(bus, codec, codec.messages_for("FIRMWARE"), threaded=True)
-        fw, hw = make_firmware(fw_port, rig)
-        fw.record = False
-        op_bus = can.Bus(interface="remote", channel=url)
-        op_codec = Codec()
-        op = Port(op_bus, op_codec, op_codec.messages_for("OPERATOR"))
-        deadline = time.monotonic() + 30
-        while hw.driver.sensors["MotorFeedback"].updates == 0:  # wait for the rig
-            hw.read(0.0, 1e-3)
-            if time.monotonic() > deadline:
-                raise RuntimeError("the rig process did not start publishing")
-            time.sleep(0.05)
-        ticks = int(seconds * 1000)
-        with realtime_privileges() as privileges:
+        # the privileges first: the port's Notifier thread must inherit SCHED_FIFO (flexrig.realtime)
+        with realtime_privileges(disable_gc=True) as privileges:
+            bus = can.Bus(interface="remote", channel=url)
+            codec = Codec()
+            fw_port = Port(bus, codec, codec.messages_for("FIRMWARE"), threaded=True)
+            fw, hw = make_firmware(fw_port, rig)
+            fw.record = False
+            op_bus = can.Bus(interface="remote", channel=url)
+            op_codec = Codec()
+            op = Port(op_bus, op_codec, op_codec.messages_for("OPERATOR"))
+            deadline = time.monotonic() + 30
+            while hw.driver.sensors["MotorFeedback"].updates == 0:  # wait for the rig
+                hw.read(0.0, 1e-3)
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the rig process did not start publishing")
+                time.sleep(0.05)
+            ticks = int(seconds * 1000)
             clock = RealTimeClock()
             late = np.empty(ticks)
             k = 0
@@ -225,11 +189,11 @@ def bench_realtime(seconds: float) -> dict:
             loop.run(ticks=ticks)
             fw_err, _ = _period_stats(np.array(loop.stats.period_err_s), 1e-3)
             fw_missed = loop.stats.overruns
-        theta = hw.driver.sensors["MotorFeedback"].get("EncoderAngle")
-        for p_ in (fw_port, op):
-            p_.close()
-        bus.shutdown()
-        op_bus.shutdown()
+            theta = hw.driver.sensors["MotorFeedback"].get("EncoderAngle")
+            for p_ in (fw_port, op):
+                p_.close()
+            bus.shutdown()
+            op_bus.shutdown()
     finally:
         for p_ in reversed(procs):
             p_.terminate()

@@ -6,7 +6,6 @@ time all the sensor frames it needs have arrived (or after a wall-clock timeout,
 go stale).  Real time: both run their own absolute-deadline loops on the wall clock."""
 from __future__ import annotations
 
-import gc
 import json
 import math
 import signal
@@ -25,6 +24,8 @@ from hal.firmware_io import FirmwareBus
 from sim_plant.rig import CanRig
 from sim_plant.trajectory import METRIC_KEYS, Trajectory, metrics
 
+from .realtime import describe as describe_privileges
+from .realtime import freeze_heap, realtime_privileges
 from .rigfile import Rig
 from .simrun import check_torque_range, frame_counts, make_firmware, make_rig, rig_node
 
@@ -62,14 +63,6 @@ def _port(bus: can.BusABC, rig: Rig, node: str, log: str | None, threaded: bool)
     return Port(bus, codec, codec.messages_for(node), logger, threaded=threaded, channel_name=log_channel(bus))
 
 
-def freeze_heap() -> None:
-    """Before a real-time loop: collect once, then move every object made so far out of the
-    collector's view (gc.freeze), so a full collection no longer walks the start-up heap and
-    pauses the loop for tens of milliseconds.  The collector stays on for what the loop makes."""
-    gc.collect()
-    gc.freeze()
-
-
 def log_channel(bus: can.BusABC) -> str:
     """The channel column of a candump log: the bus's own name when it is one (vcan0), else can0."""
     ch = getattr(bus, "channel", None)
@@ -78,6 +71,15 @@ def log_channel(bus: can.BusABC) -> str:
 
 def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
                          telemetry: str | None, pace_timeout_s: float = 0.5) -> dict:
+    if not realtime:
+        return _firmware_process(rig, bus, False, duration_s, log, telemetry, pace_timeout_s)
+    with realtime_privileges() as got:  # before the port: its Notifier thread inherits the policy
+        print(f"flexrig firmware: real-time: {describe_privileges(got)}", file=sys.stderr, flush=True)
+        return _firmware_process(rig, bus, True, duration_s, log, telemetry, pace_timeout_s)
+
+
+def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
+                      telemetry: str | None, pace_timeout_s: float) -> dict:
     port = _port(bus, rig, "FIRMWARE", log, realtime)
     check_torque_range(rig, port.codec)
     fw, hw = make_firmware(port, rig)
@@ -111,7 +113,7 @@ def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: 
 
     fw.boot()
     if realtime:
-        freeze_heap()
+        freeze_heap()  # again: the port, codec and firmware made since the privileges were taken
     try:
         loop.run(until=done)
     finally:
@@ -127,7 +129,17 @@ def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: 
 def run_rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
                     summary_path: str | None, idle_exit_s: float = 10.0, injections: tuple = ()) -> dict:
     """The virtual rig as a process.  Injected faults' times count from the drive's first enabling
-    (as --duration does): the firmware may idle for any time before it is armed."""
+    (as --duration does): the firmware may idle for any time before it is armed.  With realtime it
+    takes the same privileges as the firmware (it stands in for devices with their own timers)."""
+    if not realtime:
+        return _rig_process(rig, bus, False, duration_s, log, summary_path, idle_exit_s, injections)
+    with realtime_privileges() as got:
+        print(f"flexrig rig: real-time: {describe_privileges(got)}", file=sys.stderr, flush=True)
+        return _rig_process(rig, bus, True, duration_s, log, summary_path, idle_exit_s, injections)
+
+
+def _rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
+                 summary_path: str | None, idle_exit_s: float, injections: tuple) -> dict:
     port = _port(bus, rig, rig_node(rig), log, realtime)
     canrig = make_rig(port, rig)
     flush_every = max(1, int(rig.run.rate_hz))

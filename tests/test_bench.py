@@ -19,6 +19,6 @@ def test_bench_quick_reports_every_key():
         assert k in out, k
     assert set(out["bus_load_pct"]) == {"125000", "250000", "500000", "1000000"}
     assert out["zoh_max_err"] < out["rk45_max_err"]  # exact stepping is more accurate than RK45 at rtol 1e-6
-    assert set(out["rt_privileges"]) == {"sched_fifo", "mlockall", "gc_disabled"}
+    assert set(out["rt_privileges"]) == {"sched_fifo", "mlockall", "gil_switch_interval_s", "gc_frozen", "gc_disabled"}
     assert out["lockstep_direct_engine"] == "compiled"  # numba is in the test extras, and the paper's case is in scope
     assert out["tick_state"] == "RUNNING" and out["tick_faults"] == "0"  # the timed ticks were real control ticks
