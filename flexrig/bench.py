@@ -17,6 +17,7 @@ from firmware_model import Channel, LawState, Loop, Measurement, RealTimeClock, 
 from hal.bus import Port
 from hal.busload import bus_load
 from hal.codec import Codec
+from hal.lockstep_bus import LockstepBus
 from sim_plant import build_model
 from sim_plant.direct import IvpPlant, ZohPlant, run_direct
 from sim_plant.sweep import Case, run_batch
@@ -84,11 +85,23 @@ def bench_tick(n: int) -> dict:
         t0 = pc()
         st, _ = control_step(st, m, 0.5, g, 10.0, 1e-3)
         law[k] = pc() - t0
+    # baseline: cantools' own share, the same two decodes and one encode a tick calls
+    mf, ss, tc = (codec.spec(m).message for m in ("MotorFeedback", "StrainSample", "TorqueCommand"))
+    lib = np.empty(n)
+    for k in range(n):
+        (_, p1), (_, p2) = (src.encode(m, v) for m, v in (("MotorFeedback", {"EncoderAngle": 0.1, "HubVelocity": 0.3, "DriverStatus": 1}),
+                                                          ("StrainSample", {"Strain0": 100.0, "Strain1": 0.0, "AmpStatus": 0})))
+        t0 = pc()
+        mf.decode(p1, decode_choices=False, scaling=True)
+        ss.decode(p2, decode_choices=False, scaling=True)
+        tc.encode({"CRC": 0, "AliveCounter": k & 15, "TorqueCmd": 1.0, "DriveEnable": 1}, scaling=True, padding=False, strict=False)
+        lib[k] = pc() - t0
     state, faults = fw.state.name, str(fw.faults)
     bus.shutdown()
     same = same_work_loop(pct(times, 50), n)
     return {"tick_us_median": pct(times, 50) * 1e6, "tick_us_p99": pct(times, 99) * 1e6,
             "law_only_us_median": pct(law, 50) * 1e6, "tick_state": state, "tick_faults": faults,
+            "tick_cantools_us_median": pct(lib, 50) * 1e6,
             "tick_baseline_same_work_us_median": pct(same, 50) * 1e6, "tick_baseline_same_work_us_p99": pct(same, 99) * 1e6}
 
 
@@ -218,11 +231,16 @@ def bench_lockstep(seconds: float) -> dict:
         run_embedded(rig, seconds, bus_factory=factory)
         rates[factory].append(seconds / (time.perf_counter() - t0))
     bus, stock = (float(np.median(r)) for r in rates.values())
+    trip = frame_trip_us(rig)
+    run = run_embedded(rig, 1.0)
+    per_tick = sum(p.sent for p in run.ports.values()) / run.loop.stats.ticks
     model = build_model(rig.plant, "amm", 4)
     t0 = time.perf_counter()
     run_direct(model, rig.firmware, seconds)
     firmware = seconds / (time.perf_counter() - t0)
-    out = {"lockstep_rtf_bus": bus, "lockstep_rtf_bus_stock_virtual": stock, "lockstep_rtf_direct_firmware": firmware,
+    out = {"lockstep_rtf_bus": bus, "lockstep_rtf_bus_stock_virtual": stock, "lockstep_frame_trip_us_median": trip,
+           "lockstep_frames_per_tick": per_tick, "lockstep_rtf_bus_frames_only": 1.0 / (per_tick * trip * 1e-6 * rig.run.rate_hz),
+           "lockstep_rtf_direct_firmware": firmware,
            "lockstep_rtf_direct": firmware, "lockstep_direct_engine": "firmware"}
     from sim_plant.direct_jit import in_scope, run_direct_compiled
 
@@ -233,6 +251,28 @@ def bench_lockstep(seconds: float) -> dict:
         if done is not None:
             out.update(lockstep_rtf_direct=seconds / (time.perf_counter() - t0), lockstep_direct_engine="compiled")
     return out
+
+
+def frame_trip_us(rig, n: int = 5000) -> float:
+    """One frame's whole way in a lockstep run, median: encode (cantools + E2E), send, the copy
+    to the receiver, receive, E2E checks and decode.  Frames per tick times this is the part of a
+    lockstep tick no node logic can shorten."""
+    a, b = LockstepBus(channel=f"trip-{os.getpid()}"), LockstepBus(channel=f"trip-{os.getpid()}")
+    tx_codec, rx_codec = rig.codec(), rig.codec()
+    tx, rx = Port(a, tx_codec), Port(b, rx_codec)
+    out = np.empty(n)
+    pc = time.perf_counter
+    try:
+        for k in range(n):
+            t0 = pc()
+            tx.send("MotorFeedback", {"EncoderAngle": 1e-4 * k, "HubVelocity": 0.3, "DriverStatus": 1}, k * 1e-3)
+            got = rx.poll(k * 1e-3)
+            out[k] = pc() - t0
+            assert len(got) == 1
+    finally:
+        a.shutdown()
+        b.shutdown()
+    return pct(out, 50) * 1e6
 
 
 def bench_zoh(seconds: float) -> dict:
@@ -316,11 +356,13 @@ def run(quick: bool) -> dict:
 def format_table(r: dict) -> str:
     rows = [
         ("firmware tick (median / p99)", f"{r['tick_us_median']:.1f} / {r['tick_us_p99']:.1f} us",
-         f"law alone {r['law_only_us_median']:.1f} us; same-length fixed work {r['tick_baseline_same_work_us_median']:.1f} / "
+         f"law alone {r['law_only_us_median']:.1f} us, cantools' decode+encode {r['tick_cantools_us_median']:.1f} us; "
+         f"same-length fixed work {r['tick_baseline_same_work_us_median']:.1f} / "
          f"{r['tick_baseline_same_work_us_p99']:.1f} us"),
         ("real-time period error p99", f"{r['rt_period_err_us_p99']:.1f} us, {r['rt_missed']} missed",
          f"bare loop {r['rt_baseline_period_err_us_p99']:.1f} us, {r['rt_baseline_missed']} missed"),
-        ("lockstep over the bus", f"{r['lockstep_rtf_bus']:.1f}x real time", f"python-can's stock VirtualBus {r['lockstep_rtf_bus_stock_virtual']:.1f}x"),
+        ("lockstep over the bus", f"{r['lockstep_rtf_bus']:.1f}x real time", f"python-can's stock VirtualBus {r['lockstep_rtf_bus_stock_virtual']:.1f}x; "
+         f"frames alone {r['lockstep_rtf_bus_frames_only']:.1f}x ({r['lockstep_frames_per_tick']:.2f} a tick, {r['lockstep_frame_trip_us_median']:.1f} us each)"),
         ("lockstep direct", f"{r['lockstep_rtf_direct']:.0f}x real time ({r['lockstep_direct_engine']})",
          f"firmware object {r['lockstep_rtf_direct_firmware']:.1f}x"),
         ("plant stepping, ZOH vs RK45", f"{r['zoh_speedup_vs_rk45']:.0f}x faster, err {r['zoh_max_err']:.1e} rad", f"RK45 err {r['rk45_max_err']:.1e} rad"),

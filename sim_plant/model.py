@@ -27,7 +27,7 @@ class OutputMap:
     d: float = 0.0
 
     def __call__(self, x: np.ndarray, tau: float) -> float:
-        return float(self.C @ x + self.d * tau)
+        return float(self.C @ x) + self.d * tau  # (one numpy call: numpy scalars' arithmetic is slow)
 
 
 @dataclass(frozen=True, eq=False)

@@ -143,6 +143,7 @@ class CanRig:
         self.X_rec: list[np.ndarray] = []
         self.tau_rec: list[float] = []
         lo, hi = port.codec.signal_range("StrainSample", "Strain0")
+        self._strain_signals = [f"Strain{i}" for i in range(len(gauges))]
         self._strain_range = (lo, hi)
         self.injections = injections
         self._last_payload: dict[str, tuple[int, bytes]] = {}
@@ -177,12 +178,13 @@ class CanRig:
         return n
 
     def step_to(self, t: float) -> None:
-        while self.t + 0.5 * self.dt <= t:
-            tau = self.driver.torque(self.t)
-            self.t_rec.append(self.t)
+        dt = self.dt
+        while (now := self.k * dt) + 0.5 * dt <= t:
+            tau = self.driver.torque(now)
+            self.t_rec.append(now)
             self.X_rec.append(self.plant.x.copy())
             self.tau_rec.append(tau)
-            self.plant.step(tau, self.dt)
+            self.plant.step(tau, dt)
             self.k += 1
 
     def publish(self, force: bool = False) -> None:
@@ -242,8 +244,9 @@ class CanRig:
     def _strain(self) -> dict[str, float]:
         lo, hi = self._strain_range
         vals, over = [], False
+        x, tau = self.plant.x, self.plant.tau
         for g, m in zip(self.gauges, self.gauge_maps):
-            eps = g.neutral_axis_m * m(self.plant.x, self.plant.tau) * 1e6 + g.bias_ustrain
+            eps = g.neutral_axis_m * m(x, tau) * 1e6 + g.bias_ustrain
             sigma = g.noise_ustrain + (NOISE_BURST_USTRAIN if self._on("noise-burst") else 0.0)
             if sigma:
                 eps += self.rng.normal(0.0, sigma)
@@ -251,7 +254,7 @@ class CanRig:
             over |= not lo <= eps <= hi
             vals.append(eps)
         vals = self.strain_delay(tuple(vals))
-        out = {f"Strain{i}": v for i, v in enumerate(vals)}
+        out = dict(zip(self._strain_signals, vals))
         out["AmpStatus"] = 1 if over else 0
         return out
 
