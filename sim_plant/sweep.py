@@ -79,21 +79,27 @@ def run_batch(cases: Sequence[Case], duration_s: float, model: str = "amm", mode
 
 
 def _run_jit(cases, duration_s, model, modes, elements, progress):
-    from .sweep_jit import OUT, kernel
+    from .sweep_jit import OUT, kernel, run_shared
 
     dt, shared, Ad, Bd, C, D, TIP, S0, M, K = _plant_arrays(cases, model, modes, elements)
     nc, n2 = len(cases), Ad.shape[1]
     n = n2 // 2
-    H = np.zeros((nc, n2, n2))
-    H[:, :n, :n], H[:, n:, n:] = K, M
     f64 = lambda v: np.ascontiguousarray(np.asarray(v, dtype=float))  # noqa: E731
     kf = f64([[ch.kf for ch in c.channels] for c in cases]).reshape(nc, -1)
-    out = np.zeros((nc, OUT))
-    dead = np.zeros(nc, dtype=np.bool_)
     ticks = int(round(duration_s * cases[0].rate_hz))
-    kernel(f64(Ad), f64(Bd), f64(C), f64(D).reshape(nc, -1), f64(TIP), f64(S0), H, f64([c.kp for c in cases]), f64([c.kv for c in cases]),
-           kf, f64([c.theta_f for c in cases]), f64([c.torque_limit for c in cases]), f64([c.noise for c in cases]),
-           np.array([c.seed for c in cases], dtype=np.int64), ticks, dt, out, dead)
+    per_case = [f64([getattr(c, a) for c in cases]) for a in ("kp", "kv", "theta_f", "torque_limit", "noise")]
+    seeds = np.array([c.seed for c in cases], dtype=np.int64)
+    if shared and all(np.array_equal(C[0], c) and np.array_equal(D[0], d) for c, d in zip(C, D)):
+        # one plant and one channel wiring for every case (gain, setpoint, noise sweeps): the lane kernel
+        kp, kv, tf, lim, noise = per_case
+        out, dead = run_shared(Ad[0], Bd[0], C[0], D[0], TIP[0], S0[0], K[0], M[0], kp, kv, kf, tf, lim, noise, seeds, ticks, dt)
+    else:
+        H = np.zeros((nc, n2, n2))
+        H[:, :n, :n], H[:, n:, n:] = K, M
+        out = np.zeros((nc, OUT))
+        dead = np.zeros(nc, dtype=np.bool_)
+        kp, kv, tf, lim, noise = per_case
+        kernel(f64(Ad), f64(Bd), f64(C), f64(D).reshape(nc, -1), f64(TIP), f64(S0), H, kp, kv, kf, tf, lim, noise, seeds, ticks, dt, out, dead)
     if progress:
         progress(1.0)
     return [{**{k: float(v) for k, v in zip(METRIC_ORDER, row)}, "faulted": bool(d)} for row, d in zip(out, dead)]

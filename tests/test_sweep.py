@@ -83,3 +83,27 @@ def test_both_kernels_agree_with_noise_statistically():
     clean = run_batch(cases[:1], 2.0, kernel="jit")[0]["tip_overshoot_pct"]
     assert abs(sum(a) / 40 - sum(b) / 40) < 0.1 * max(1e-3, clean) + 0.05  # different streams, same distribution
     assert len(set(b)) > 30  # the noise really varies per case
+
+
+def test_shared_plant_lane_kernel_equals_the_per_case_kernel(monkeypatch):
+    pytest.importorskip("numba")
+    import sim_plant.sweep as sweep
+
+    # 70 cases: one whole block of 64 lanes and a padded one; noise, two channels, saturation, gains and setpoints
+    two = (Channel("strain", 0.0, 400.0), Channel("acceleration", 1.0, 1.5))
+    cases = [Case(kp=10.0 + i, kv=4.0 + 0.05 * i, channels=two, theta_f=0.5 - 0.01 * i, torque_limit=2.0 + 0.2 * i,
+                  noise=0.02 if i % 4 == 0 else 0.0, seed=i) for i in range(70)]
+    lanes = run_batch(cases, 1.5, kernel="jit")
+    real = sweep._plant_arrays
+
+    def unshared(*a, **k):  # the same arrays, declared per-case: the one-case-per-iteration kernel runs
+        out = list(real(*a, **k))
+        out[1] = False
+        return tuple(out)
+
+    monkeypatch.setattr(sweep, "_plant_arrays", unshared)
+    per_case = run_batch(cases, 1.5, kernel="jit")
+    assert any(m["peak_torque"] == c.torque_limit for m, c in zip(lanes, cases))  # some cases saturate
+    for a, b in zip(lanes, per_case):
+        for k in METRIC_KEYS:
+            assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-12), k  # (the noise streams are the same too)
