@@ -93,7 +93,7 @@ class Firmware:
         self.last_output: LawOutput | None = None
         self.records: list[TickRecord] = []
         self.record = True  # keep every record in memory (studies); a long-running process streams instead
-        self.last_record: TickRecord | None = None
+        self._last_tick: tuple | None = None  # what the last tick's record is made of (made when asked)
         self.overruns = 0
         n = len(self.gains.channels)
         self.ch_active = [True] * n  # channels in service
@@ -334,7 +334,9 @@ class Firmware:
         if inp is not None:
             self._last_theta = inp.theta_rad
         shown = self.faults | self.channel_flags if self.channel_flags else self.faults
-        self._record(t, inp, f, out, tau, shown)
+        self._last_tick = (t, inp, f, out, tau, shown, self.state, self.law_state.integrals, self.theta_f)
+        if self.record:
+            self.records.append(self.last_record)
         return Command(tau, self.state, shown)
 
     def _verify_arming(self, t: float, inp: Inputs | None, causes: Fault) -> None:
@@ -353,22 +355,13 @@ class Firmware:
             self.state = next_state(self.state, Event.DISARM)
             self._refuse(f"the driver did not become ready within driver_ready_timeout_s = {self.config.driver_ready_timeout_s} s")
 
-    def _record(self, t: float, inp: Inputs | None, f: tuple[float, ...], out: LawOutput | None, tau: float, faults: Fault) -> None:
+    @property
+    def last_record(self) -> TickRecord | None:
+        """The last tick's record, built on demand: a long-running process that streams no
+        telemetry never pays for it."""
+        if self._last_tick is None:
+            return None
+        t, inp, f, out, tau, faults, state, integrals, theta_f = self._last_tick
         nan = math.nan
-        rec = TickRecord(
-            t_s=t,
-            state=int(self.state),
-            faults=int(faults),
-            theta_rad=inp.theta_rad if inp else nan,
-            thetadot_rad_s=inp.thetadot_rad_s if inp else nan,
-            f=f,
-            integrals=self.law_state.integrals,
-            tau_raw_nm=out.tau_raw_nm if out else 0.0,
-            tau_nm=tau,
-            v_ctrl=out.v_ctrl if out else nan,
-            dt_margin=out.dt_margin if out else nan,
-            setpoint_rad=self.theta_f,
-        )
-        self.last_record = rec
-        if self.record:
-            self.records.append(rec)
+        return TickRecord(t, int(state), int(faults), inp.theta_rad if inp else nan, inp.thetadot_rad_s if inp else nan, f, integrals,
+                          out.tau_raw_nm if out else 0.0, tau, out.v_ctrl if out else nan, out.dt_margin if out else nan, theta_f)
