@@ -209,18 +209,19 @@ class E2EReceiver:
             return None
         if len(data) != spec.length:
             return self._drop(Drop.WRONG_LENGTH)
-        if spec.e2e and data[0] != profile2_crc(data, spec.data_id):
-            return self._drop(Drop.BAD_CRC)
-        last = self.last.get(frame_id) if spec.e2e else None
         if spec.e2e:
-            self.last[frame_id] = counter = data[1] & 0xF
-        if last is not None:
-            delta = (counter - last) & 0xF
-            if delta == 0:
-                return self._drop(Drop.REPEATED)
-            if delta > spec.max_delta:
-                return self._drop(Drop.COUNTER_JUMP)
-            st.lost += delta - 1
+            if data[0] != profile2_crc(data, spec.data_id):
+                return self._drop(Drop.BAD_CRC)
+            counter = data[1] & 0xF
+            last = self.last.get(frame_id)
+            self.last[frame_id] = counter
+            if last is not None:
+                delta = (counter - last) & 0xF
+                if delta == 0:
+                    return self._drop(Drop.REPEATED)
+                if delta > spec.max_delta:
+                    return self._drop(Drop.COUNTER_JUMP)
+                st.lost += delta - 1
         try:
             values = spec.message.decode(data, decode_choices=False, scaling=True)
         except Exception:  # cantools raises several types for undecodable payloads
