@@ -202,6 +202,7 @@ def bench_realtime(seconds: float) -> dict:
             loop.run(ticks=ticks)
             fw_err, _ = _period_stats(np.array(loop.stats.period_err_s), 1e-3)
             fw_missed = loop.stats.overruns
+            compute = np.array(loop.stats.compute_s)  # read + update + write, the transport's share included
             theta = hw.driver.sensors["MotorFeedback"].get("EncoderAngle")
             for p_ in (fw_port, op):
                 p_.close()
@@ -212,7 +213,8 @@ def bench_realtime(seconds: float) -> dict:
             p_.terminate()
             p_.wait(10)
     return {"rt_period_err_us_p50": fw_err["p50"], "rt_period_err_us_p99": fw_err["p99"], "rt_period_err_us_max": fw_err["max"],
-            "rt_missed": fw_missed, "rt_baseline_period_err_us_p50": bare["p50"],
+            "rt_missed": fw_missed, "rt_compute_us_p50": pct(compute, 50) * 1e6, "rt_compute_us_p99": pct(compute, 99) * 1e6,
+            "rt_baseline_period_err_us_p50": bare["p50"],
             "rt_baseline_period_err_us_p99": bare["p99"], "rt_baseline_period_err_us_max": bare["max"], "rt_baseline_missed": bare_missed,
             "rt_final_state": fw.state.name, "rt_faults": str(fw.faults), "rt_final_theta_rad": theta, "rt_privileges": privileges}
 
@@ -359,7 +361,7 @@ def format_table(r: dict) -> str:
          f"law alone {r['law_only_us_median']:.1f} us, cantools' decode+encode {r['tick_cantools_us_median']:.1f} us; "
          f"same-length fixed work {r['tick_baseline_same_work_us_median']:.1f} / "
          f"{r['tick_baseline_same_work_us_p99']:.1f} us"),
-        ("real-time period error p99", f"{r['rt_period_err_us_p99']:.1f} us, {r['rt_missed']} missed",
+        ("real-time period error p99", f"{r['rt_period_err_us_p99']:.1f} us, {r['rt_missed']} missed (tick {r['rt_compute_us_p50']:.0f} us)",
          f"bare loop {r['rt_baseline_period_err_us_p99']:.1f} us, {r['rt_baseline_missed']} missed"),
         ("lockstep over the bus", f"{r['lockstep_rtf_bus']:.1f}x real time", f"python-can's stock VirtualBus {r['lockstep_rtf_bus_stock_virtual']:.1f}x; "
          f"frames alone {r['lockstep_rtf_bus_frames_only']:.1f}x ({r['lockstep_frames_per_tick']:.2f} a tick, {r['lockstep_frame_trip_us_median']:.1f} us each)"),
