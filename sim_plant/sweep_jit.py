@@ -17,6 +17,23 @@ except ImportError:  # the numpy kernel serves
 OUT = 7  # theta_settle, tip_settle, tip_overshoot, peak_strain, peak_torque, final_error, v_rise
 
 
+def _gauss(s):
+    """One standard normal from a case's xorshift64* stream (Box-Muller): (next state, value)."""
+    s ^= s >> np.uint64(12)
+    s ^= s << np.uint64(25)
+    s ^= s >> np.uint64(27)
+    u1 = ((s * np.uint64(2685821657736338717)) >> np.uint64(11)) * (1.0 / 9007199254740992.0) + 1e-300
+    s ^= s >> np.uint64(12)
+    s ^= s << np.uint64(25)
+    s ^= s >> np.uint64(27)
+    u2 = ((s * np.uint64(2685821657736338717)) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+    return s, np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
+
+
+if numba is not None:
+    _gauss = numba.njit(inline="always", cache=True)(_gauss)
+
+
 def _kernel(Ad, Bd, C, D, TIP, S0, H, kp, kv, kf, tf, lim, noise, seeds, ticks, dt, out, dead_out):
     nc = Ad.shape[0]
     n2 = Ad.shape[1]
@@ -47,16 +64,9 @@ def _kernel(Ad, Bd, C, D, TIP, S0, H, kp, kv, kf, tf, lim, noise, seeds, ticks, 
                     acc = D[c, j] * tau
                     for i in range(n2):
                         acc += C[c, j, i] * x[i]
-                    if noise[c] > 0.0:  # Box-Muller on a xorshift64* stream, seeded per case
-                        rng_state ^= rng_state >> np.uint64(12)
-                        rng_state ^= rng_state << np.uint64(25)
-                        rng_state ^= rng_state >> np.uint64(27)
-                        u1 = ((rng_state * np.uint64(2685821657736338717)) >> np.uint64(11)) * (1.0 / 9007199254740992.0) + 1e-300
-                        rng_state ^= rng_state >> np.uint64(12)
-                        rng_state ^= rng_state << np.uint64(25)
-                        rng_state ^= rng_state >> np.uint64(27)
-                        u2 = ((rng_state * np.uint64(2685821657736338717)) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
-                        acc += noise[c] * np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
+                    if noise[c] > 0.0:
+                        rng_state, z = _gauss(rng_state)
+                        acc += noise[c] * z
                     f[j] = acc
                 if k > 0:
                     for j in range(nch):
@@ -165,18 +175,9 @@ def _kernel_shared(Ad, Bd, C, D, TIP, S0, K, M, kp, kv, kf, tf, lim, noise, seed
                             f[j, b] += cji * x[i, b]
                     if noisy:
                         for b in range(LANES):
-                            if noise[c0 + b] > 0.0:  # Box-Muller on a xorshift64* stream, seeded per case (as _kernel)
-                                s = rng[b]
-                                s ^= s >> np.uint64(12)
-                                s ^= s << np.uint64(25)
-                                s ^= s >> np.uint64(27)
-                                u1 = ((s * np.uint64(2685821657736338717)) >> np.uint64(11)) * (1.0 / 9007199254740992.0) + 1e-300
-                                s ^= s >> np.uint64(12)
-                                s ^= s << np.uint64(25)
-                                s ^= s >> np.uint64(27)
-                                u2 = ((s * np.uint64(2685821657736338717)) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
-                                rng[b] = s
-                                f[j, b] += noise[c0 + b] * np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
+                            if noise[c0 + b] > 0.0:
+                                rng[b], z = _gauss(rng[b])
+                                f[j, b] += noise[c0 + b] * z
                 if k > 0:
                     for j in range(nch):
                         for b in range(LANES):
