@@ -99,10 +99,18 @@ def bench_tick(n: int) -> dict:
     state, faults = fw.state.name, str(fw.faults)
     bus.shutdown()
     same = same_work_loop(pct(times, 50), n)
+    ref = np.empty(min(n, 5000))
+    for k in range(len(ref)):  # the host's speed now: a fixed loop, the same work in every run
+        t0 = pc()
+        _spin(HOST_REF_REPS)
+        ref[k] = pc() - t0
     return {"tick_us_median": pct(times, 50) * 1e6, "tick_us_p99": pct(times, 99) * 1e6,
             "law_only_us_median": pct(law, 50) * 1e6, "tick_state": state, "tick_faults": faults,
-            "tick_cantools_us_median": pct(lib, 50) * 1e6,
+            "tick_cantools_us_median": pct(lib, 50) * 1e6, "tick_host_ref_us_median": pct(ref, 50) * 1e6,
             "tick_baseline_same_work_us_median": pct(same, 50) * 1e6, "tick_baseline_same_work_us_p99": pct(same, 99) * 1e6}
+
+
+HOST_REF_REPS = 600  # additions in the host-speed reference loop (21-22 us on this machine when it is quiet)
 
 
 def _spin(n: int) -> float:
@@ -359,6 +367,7 @@ def format_table(r: dict) -> str:
     rows = [
         ("firmware tick (median / p99)", f"{r['tick_us_median']:.1f} / {r['tick_us_p99']:.1f} us",
          f"law alone {r['law_only_us_median']:.1f} us, cantools' decode+encode {r['tick_cantools_us_median']:.1f} us; "
+         f"host-speed reference {r['tick_host_ref_us_median']:.1f} us; "
          f"same-length fixed work {r['tick_baseline_same_work_us_median']:.1f} / "
          f"{r['tick_baseline_same_work_us_p99']:.1f} us"),
         ("real-time period error p99", f"{r['rt_period_err_us_p99']:.1f} us, {r['rt_missed']} missed (tick {r['rt_compute_us_p50']:.0f} us)",

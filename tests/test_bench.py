@@ -8,7 +8,7 @@ KEYS = ["tick_us_median", "tick_us_p99", "rt_period_err_us_p99", "rt_baseline_pe
         "lockstep_rtf_bus", "lockstep_rtf_direct", "zoh_speedup_vs_rk45", "zoh_max_err", "rk45_max_err", "bus_load_pct",
         "sweep_case_ticks_per_s", "sim_peak_rss_mb",
         # the baselines beside them
-        "tick_baseline_same_work_us_p99", "lockstep_rtf_bus_stock_virtual", "lockstep_rtf_direct_firmware"]
+        "tick_baseline_same_work_us_p99", "tick_host_ref_us_median", "lockstep_rtf_bus_stock_virtual", "lockstep_rtf_direct_firmware"]
 
 
 def test_bench_quick_reports_every_key():
