@@ -64,6 +64,7 @@ def bench_tick(n: int) -> dict:
             src.encode("StrainSample", {"Strain0": 100.0 * np.sin(k / 50), "Strain1": 0.0, "AmpStatus": 0}))]
 
     times = np.empty(n)
+    ref = np.empty(n)
     pc = time.perf_counter
     freeze_heap()  # the real-time firmware process's collector policy (flexrig.nodes)
     gc.disable()
@@ -73,7 +74,10 @@ def bench_tick(n: int) -> dict:
         t0 = pc()
         cmd = fw.update(t, 1e-3, hw.read(t, 1e-3))
         port.send("TorqueCommand", {"TorqueCmd": cmd.torque_nm, "DriveEnable": 1}, t)
-        times[k] = pc() - t0
+        t1 = pc()
+        _spin(HOST_REF_REPS)  # the host's speed at this moment: the same fixed work in every run
+        ref[k] = pc() - t1
+        times[k] = t1 - t0
     gc.enable()
     gc.unfreeze()
     # baseline: the pure control law alone, same inputs
@@ -99,11 +103,6 @@ def bench_tick(n: int) -> dict:
     state, faults = fw.state.name, str(fw.faults)
     bus.shutdown()
     same = same_work_loop(pct(times, 50), n)
-    ref = np.empty(min(n, 5000))
-    for k in range(len(ref)):  # the host's speed now: a fixed loop, the same work in every run
-        t0 = pc()
-        _spin(HOST_REF_REPS)
-        ref[k] = pc() - t0
     return {"tick_us_median": pct(times, 50) * 1e6, "tick_us_p99": pct(times, 99) * 1e6,
             "law_only_us_median": pct(law, 50) * 1e6, "tick_state": state, "tick_faults": faults,
             "tick_cantools_us_median": pct(lib, 50) * 1e6, "tick_host_ref_us_median": pct(ref, 50) * 1e6,
