@@ -2,7 +2,6 @@
 same run.  Medians and percentiles, never single samples.  `--quick` shortens every part."""
 from __future__ import annotations
 
-import gc
 import json
 import os
 import subprocess
@@ -22,7 +21,7 @@ from sim_plant import build_model
 from sim_plant.direct import IvpPlant, ZohPlant, run_direct
 from sim_plant.sweep import Case, run_batch
 
-from .realtime import freeze_heap, realtime_privileges
+from .realtime import realtime_privileges
 from .rigfile import load_rig
 from .simrun import make_firmware, run_embedded
 
@@ -66,20 +65,17 @@ def bench_tick(n: int) -> dict:
     times = np.empty(n)
     ref = np.empty(n)
     pc = time.perf_counter
-    freeze_heap()  # the real-time firmware process's collector policy (flexrig.nodes)
-    gc.disable()
-    for k in range(n):
-        bus.queue.extend(frames(k))  # made outside the timed part, as a rig would
-        t = k * 1e-3
-        t0 = pc()
-        cmd = fw.update(t, 1e-3, hw.read(t, 1e-3))
-        port.send("TorqueCommand", {"TorqueCmd": cmd.torque_nm, "DriveEnable": 1}, t)
-        t1 = pc()
-        _spin(HOST_REF_REPS)  # the host's speed at this moment: the same fixed work in every run
-        ref[k] = pc() - t1
-        times[k] = t1 - t0
-    gc.enable()
-    gc.unfreeze()
+    with realtime_privileges(disable_gc=True):  # as the real-time bench's loop runs
+        for k in range(n):
+            bus.queue.extend(frames(k))  # made outside the timed part, as a rig would
+            t = k * 1e-3
+            t0 = pc()
+            cmd = fw.update(t, 1e-3, hw.read(t, 1e-3))
+            port.send("TorqueCommand", {"TorqueCmd": cmd.torque_nm, "DriveEnable": 1}, t)
+            t1 = pc()
+            _spin(HOST_REF_REPS)  # the host's speed at this moment: the same fixed work in every run
+            ref[k] = pc() - t1
+            times[k] = t1 - t0
     # baseline: the pure control law alone, same inputs
     g = rig.firmware.gains
     st = LawState.zero(1)
@@ -121,7 +117,7 @@ def _spin(n: int) -> float:
 
 def same_work_loop(median_s: float, n: int) -> np.ndarray:
     """The p99 floor of this machine for a piece of work as long as the tick: a fixed arithmetic
-    loop calibrated to the tick's median, timed the same way, under the same collector policy.
+    loop calibrated to the tick's median, timed the same way, under the same privileges.
     Whatever it shows above its median (interrupts, the hypervisor) no tick code can avoid."""
     pc = time.perf_counter
     reps = 100
@@ -137,14 +133,11 @@ def same_work_loop(median_s: float, n: int) -> np.ndarray:
             trial[k] = pc() - t0
         reps = max(1, int(reps * median_s / float(np.median(trial))))
     out = np.empty(n)
-    freeze_heap()
-    gc.disable()
-    for k in range(n):
-        t0 = pc()
-        _spin(reps)
-        out[k] = pc() - t0
-    gc.enable()
-    gc.unfreeze()
+    with realtime_privileges(disable_gc=True):
+        for k in range(n):
+            t0 = pc()
+            _spin(reps)
+            out[k] = pc() - t0
     return out
 
 

@@ -118,20 +118,12 @@ class Port:
     def poll(self, t: float | None = None) -> list[tuple[str, dict]]:
         """Every pending frame that passes the E2E checks, decoded; drops are counted in rx.stats."""
         out = []
-        frames = self._pending
-        if frames:
-            self._pending = []
         log = self.logger if self.log_received and self._notifier is None else None
         decode = self.rx.decode
-        i = 0
         while True:
-            if i < len(frames):
-                m = frames[i]
-                i += 1
-            else:
-                m = self._recv_one(0.0)
-                if m is None:
-                    return out
+            m = self._pending.pop(0) if self._pending else self._recv_one(0.0)  # (wait() leaves at most one pending)
+            if m is None:
+                return out
             if m.is_error_frame or m.is_remote_frame:
                 continue
             if log is not None:
@@ -139,7 +131,7 @@ class Port:
                     m.timestamp = t
                 log.on_message_received(m)
             r = decode(m.arbitration_id, m.data, m.is_extended_id)
-            if r is not None and r.__class__ is not Drop:
+            if r is not None and not isinstance(r, Drop):
                 out.append(r)
 
     def wait(self, timeout: float) -> bool:
