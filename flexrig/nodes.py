@@ -71,11 +71,17 @@ def log_channel(bus: can.BusABC) -> str:
 
 def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
                          telemetry: str | None, pace_timeout_s: float = 0.5) -> dict:
+    return _maybe_privileged("firmware", realtime, _firmware_process, rig, bus, realtime, duration_s, log, telemetry, pace_timeout_s)
+
+
+def _maybe_privileged(who: str, realtime: bool, run, *args):
+    """run(*args), under the real-time privileges when realtime (taken before the process makes
+    its port, so the port's Notifier thread inherits the policy), saying on stderr what it got."""
     if not realtime:
-        return _firmware_process(rig, bus, False, duration_s, log, telemetry, pace_timeout_s)
-    with realtime_privileges() as got:  # before the port: its Notifier thread inherits the policy
-        print(f"flexrig firmware: real-time: {describe_privileges(got)}", file=sys.stderr, flush=True)
-        return _firmware_process(rig, bus, True, duration_s, log, telemetry, pace_timeout_s)
+        return run(*args)
+    with realtime_privileges() as got:
+        print(f"flexrig {who}: real-time: {describe_privileges(got)}", file=sys.stderr, flush=True)
+        return run(*args)
 
 
 def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
@@ -131,11 +137,7 @@ def run_rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float
     """The virtual rig as a process.  Injected faults' times count from the drive's first enabling
     (as --duration does): the firmware may idle for any time before it is armed.  With realtime it
     takes the same privileges as the firmware (it stands in for devices with their own timers)."""
-    if not realtime:
-        return _rig_process(rig, bus, False, duration_s, log, summary_path, idle_exit_s, injections)
-    with realtime_privileges() as got:
-        print(f"flexrig rig: real-time: {describe_privileges(got)}", file=sys.stderr, flush=True)
-        return _rig_process(rig, bus, True, duration_s, log, summary_path, idle_exit_s, injections)
+    return _maybe_privileged("rig", realtime, _rig_process, rig, bus, realtime, duration_s, log, summary_path, idle_exit_s, injections)
 
 
 def _rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,

@@ -78,6 +78,11 @@ def run_batch(cases: Sequence[Case], duration_s: float, model: str = "amm", mode
     return _run_numpy(list(cases), duration_s, model, modes, elements, progress)
 
 
+def _one_wiring(shared: bool, C: np.ndarray, D: np.ndarray) -> bool:
+    """One plant and one channel wiring for every case."""
+    return shared and all(np.array_equal(C[0], c) and np.array_equal(D[0], d) for c, d in zip(C, D))
+
+
 def _run_jit(cases, duration_s, model, modes, elements, progress):
     from .sweep_jit import OUT, kernel, run_shared
 
@@ -87,18 +92,15 @@ def _run_jit(cases, duration_s, model, modes, elements, progress):
     f64 = lambda v: np.ascontiguousarray(np.asarray(v, dtype=float))  # noqa: E731
     kf = f64([[ch.kf for ch in c.channels] for c in cases]).reshape(nc, -1)
     ticks = int(round(duration_s * cases[0].rate_hz))
-    per_case = [f64([getattr(c, a) for c in cases]) for a in ("kp", "kv", "theta_f", "torque_limit", "noise")]
+    kp, kv, tf, lim, noise = (f64([getattr(c, a) for c in cases]) for a in ("kp", "kv", "theta_f", "torque_limit", "noise"))
     seeds = np.array([c.seed for c in cases], dtype=np.int64)
-    if shared and all(np.array_equal(C[0], c) and np.array_equal(D[0], d) for c, d in zip(C, D)):
-        # one plant and one channel wiring for every case (gain, setpoint, noise sweeps): the lane kernel
-        kp, kv, tf, lim, noise = per_case
+    if _one_wiring(shared, C, D):  # gain, setpoint and noise sweeps: the lane kernel
         out, dead = run_shared(Ad[0], Bd[0], C[0], D[0], TIP[0], S0[0], K[0], M[0], kp, kv, kf, tf, lim, noise, seeds, ticks, dt)
     else:
         H = np.zeros((nc, n2, n2))
         H[:, :n, :n], H[:, n:, n:] = K, M
         out = np.zeros((nc, OUT))
         dead = np.zeros(nc, dtype=np.bool_)
-        kp, kv, tf, lim, noise = per_case
         kernel(f64(Ad), f64(Bd), f64(C), f64(D).reshape(nc, -1), f64(TIP), f64(S0), H, kp, kv, kf, tf, lim, noise, seeds, ticks, dt, out, dead)
     if progress:
         progress(1.0)
@@ -133,7 +135,7 @@ def _run_numpy(cases, duration_s, model, modes, elements, progress):
     vrise = np.zeros(nc)
     AdT, BdS = (Ad[0].T, Bd[0]) if shared else (Ad, Bd)
 
-    same_ch = shared and all(np.array_equal(C[0], c) and np.array_equal(D[0], d) for c, d in zip(C, D))
+    same_ch = _one_wiring(shared, C, D)
     H = np.zeros((nc if not shared else 1, n2, n2))
     H[:, :n, :n], H[:, n:, n:] = (K[:1], M[:1]) if shared else (K, M)
     if shared:
