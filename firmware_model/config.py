@@ -77,11 +77,20 @@ class Gains:
 
 @dataclass(frozen=True)
 class Limits:
-    """Actuator and joint limits enforced by the firmware."""
+    """Actuator and joint limits enforced by the firmware, and what the joint can plausibly do.
+
+    A hub sample is implausible (ENCODER_INVALID: safe torque off, latched) when its angle lies
+    beyond the joint limits by more than theta_margin_rad, when |thetadot| exceeds
+    max_hub_velocity_rad_s, or when the angle moved from the previous sample by more than
+    max_hub_velocity_rad_s times the time between them (plus one period: a sample is seen up to
+    a period after it was taken) plus one encoder step.  Arming needs the hub inside the limits."""
 
     torque_limit_nm: float | None = 10.0  # None: not set, and the firmware refuses to arm
     theta_min_rad: float = -3.2
     theta_max_rad: float = 3.2
+    theta_margin_rad: float = 0.1  # how far past a joint limit a sample may lie (overtravel to the hard stop)
+    max_hub_velocity_rad_s: float = 10.0  # the fastest the hub can turn (the paper's cases peak below 1 rad/s)
+    encoder_step_rad: float = 0.0  # one count of the joint encoder (the driver profile's resolution)
 
     def __post_init__(self) -> None:
         if self.torque_limit_nm is not None:
@@ -90,6 +99,16 @@ class Limits:
         _finite("theta_max_rad", self.theta_max_rad, "rad")
         if not self.theta_min_rad < self.theta_max_rad:
             raise ConfigError(f"theta_min_rad ({self.theta_min_rad}) must be < theta_max_rad ({self.theta_max_rad})")
+        if _finite("theta_margin_rad", self.theta_margin_rad, "rad") < 0:
+            raise ConfigError(f"theta_margin_rad must be >= 0 rad, got {self.theta_margin_rad!r}")
+        _positive("max_hub_velocity_rad_s", self.max_hub_velocity_rad_s, "rad/s")
+        if _finite("encoder_step_rad", self.encoder_step_rad, "rad") < 0:
+            raise ConfigError(f"encoder_step_rad must be >= 0 rad, got {self.encoder_step_rad!r}")
+
+    @property
+    def plausible_theta_rad(self) -> tuple[float, float]:
+        """The angles a hub sample may take: the joint limits widened by the margin."""
+        return self.theta_min_rad - self.theta_margin_rad, self.theta_max_rad + self.theta_margin_rad
 
     def check_setpoint(self, theta_f: float) -> None:
         _finite("setpoint theta_f", theta_f, "rad")

@@ -56,15 +56,15 @@ class Request:
 
 @dataclass(frozen=True, slots=True)
 class Status:
-    """The firmware's view, as reported on the bus."""
+    """The firmware's view, as reported on the bus (NaN: no such value now)."""
 
     state: State
     faults: Fault
     last_result: "CommandResult"
-    theta_rad: float
+    theta_rad: float  # the last plausible hub angle
     tau_nm: float
     integrals: tuple[float, ...]
-    v_ctrl: float
+    v_ctrl: float  # NaN when the law did not run on the last tick
     dt_margin: float
     overruns: int
     active_channels: int  # bit mask
@@ -102,11 +102,15 @@ class Firmware:
         self._ch_dropped_at = [0.0] * n
         self._ch_healthy_since: list[float | None] = [None] * n
         self.channel_flags = Fault.NONE  # CHANNEL_FLAGS now (not latched)
-        self._last_theta = math.nan
+        self._last_theta = math.nan  # the last plausible hub angle (what the status reports)
+        self._joint_prev: tuple[float, float] | None = None  # (sample time, angle) of the last finite hub sample
+        self.cause_reasons: dict[Fault, str] = {}  # the last tick's causes, in words (only when there are any)
+        self.fault_reasons: dict[Fault, str] = {}  # why each latched fault latched, in words (cleared by reset)
         self._last_tau = 0.0
         self._ticked = False
         self._armed_at: float | None = None  # loop time of the first tick in ARMED
         self.refusal = ""  # why the last arm request was refused ('' if it was not)
+        self._plausible_theta = config.limits.plausible_theta_rad
 
     # ---- operator requests (between ticks) ------------------------------------------------
     def boot(self) -> None:
@@ -147,7 +151,21 @@ class Firmware:
         if not self._ticked:
             return ""  # nothing read yet: the first tick in ARMED decides
         bad = self._unready(self.active_causes)
-        return "; ".join(describe(bad)) if bad else ""
+        if bad:
+            return self._explain(bad)
+        return self._outside_limits()
+
+    def _outside_limits(self) -> str:
+        """Why the hub's position forbids arming ('' if it does not): it must be inside the joint limits."""
+        lim, th = self.config.limits, self._last_theta
+        if lim.theta_min_rad <= th <= lim.theta_max_rad:
+            return ""
+        return f"the hub is at {th:.4f} rad, outside the joint limits [{lim.theta_min_rad}, {lim.theta_max_rad}] rad"
+
+    def _explain(self, flags: Fault) -> str:
+        """The flags in words, each with the tick's reason when there is one."""
+        return "; ".join(f"{d} ({self.cause_reasons[f]})" if f in self.cause_reasons else d
+                         for f, d in zip((f for f in Fault if f and f in flags), describe(flags)))
 
     def _unready(self, causes: Fault) -> Fault:
         """What in a tick's inputs forbids arming: a latching cause or a channel problem."""
@@ -176,6 +194,7 @@ class Firmware:
         if self.faults & self.active_causes & LATCHING & ~clearable:  # a latched fault whose cause is still there
             return self._answer(CommandResult.REJECTED_CAUSE_PRESENT)
         self.faults = Fault.NONE
+        self.fault_reasons = {}
         return self._event(Event.RESET)
 
     def set_setpoint(self, theta_f: float) -> CommandResult:
@@ -224,8 +243,8 @@ class Firmware:
             theta_rad=self._last_theta,
             tau_nm=self._last_tau,
             integrals=self.law_state.integrals,
-            v_ctrl=out.v_ctrl if out and out.valid else 0.0,
-            dt_margin=out.dt_margin if out and out.valid else 0.0,
+            v_ctrl=out.v_ctrl if out and out.valid else math.nan,  # no law ran this tick: not available
+            dt_margin=out.dt_margin if out and out.valid else math.nan,
             overruns=self.overruns,
             active_channels=sum(1 << i for i, c in enumerate(self.gains.channels) if c.kf > 0 and self.ch_active[i]),
         )
@@ -238,15 +257,24 @@ class Firmware:
             self._fault(Fault.OVERRUN)
 
     # ---- the tick --------------------------------------------------------------------------
-    def _check(self, inp: Inputs | None) -> tuple[Fault, list[Fault]]:
-        """Latching causes of the joint side, and each channel's problem (NONE: healthy)."""
+    def _check(self, t: float, period: float, inp: Inputs | None) -> tuple[Fault, list[Fault]]:
+        """Latching causes of the joint side, and each channel's problem (NONE: healthy).  When
+        there is a cause, cause_reasons says it in words."""
         cfg = self.config
         chans = self.gains.channels
+        if self.cause_reasons:
+            self.cause_reasons = {}
         if inp is None:
             return Fault.ENCODER_STALE, [Fault.CHANNEL_STALE] * len(chans)
         causes = Fault.NONE
         if not (math.isfinite(inp.theta_rad) and math.isfinite(inp.thetadot_rad_s)):
             causes |= Fault.ENCODER_INVALID
+            self.cause_reasons[Fault.ENCODER_INVALID] = f"hub angle {inp.theta_rad!r} rad, velocity {inp.thetadot_rad_s!r} rad/s"
+        else:
+            why = self._implausible_joint(t, period, inp)
+            if why:
+                causes |= Fault.ENCODER_INVALID
+                self.cause_reasons[Fault.ENCODER_INVALID] = why
         if not inp.joint_age_s <= cfg.max_input_age_s:  # NaN age counts as stale
             causes |= Fault.ENCODER_STALE
         if inp.driver_fault:
@@ -265,6 +293,31 @@ class Firmware:
                 p |= Fault.CHANNEL_INVALID
             problems.append(p)
         return causes, problems
+
+    def _implausible_joint(self, t: float, period: float, inp: Inputs) -> str:
+        """Why a finite hub sample cannot be true ('' if it can): outside the joint limits plus
+        the margin, faster than the hub can turn, or a jump from the previous sample larger than
+        the maximum velocity allows in the time between them (plus one period, plus one count).
+        Every finite sample becomes the reference for the next, so a glitch is flagged going
+        out and coming back, and a re-zeroed encoder only once."""
+        lim = self.config.limits
+        th, thd = inp.theta_rad, inp.thetadot_rad_s
+        vmax = lim.max_hub_velocity_rad_s
+        lo, hi = self._plausible_theta
+        sample_t = t - inp.joint_age_s
+        prev, self._joint_prev = self._joint_prev, (sample_t, th)
+        if not lo <= th <= hi:
+            return (f"hub angle {th:.6g} rad is outside the joint limits [{lim.theta_min_rad}, {lim.theta_max_rad}] rad "
+                    f"widened by theta_margin_rad {lim.theta_margin_rad} rad")
+        if abs(thd) > vmax:
+            return f"hub velocity {thd:.6g} rad/s exceeds max_hub_velocity_rad_s {vmax} rad/s"
+        if prev is not None and sample_t != prev[0]:
+            elapsed = sample_t - prev[0]
+            bound = vmax * (elapsed + period) + lim.encoder_step_rad
+            if not abs(th - prev[1]) <= bound:
+                return (f"hub angle jumped {th - prev[1]:+.6g} rad in {elapsed:.6g} s (at most {bound:.6g} rad at "
+                        f"max_hub_velocity_rad_s {vmax} rad/s)")
+        return ""
 
     def _channel_health(self, t: float, problems: list[Fault]) -> tuple[float, ...]:
         """Take failing channels out of service and return healthy ones after channel_recover_s;
@@ -296,6 +349,9 @@ class Firmware:
         return tuple(fade)
 
     def _fault(self, flags: Fault) -> None:
+        for f in Fault:
+            if f and f in flags and f not in self.faults and f in self.cause_reasons:
+                self.fault_reasons[f] = self.cause_reasons[f]
         self.faults |= flags
         if self.state is not State.ESTOP:
             nxt = next_state(self.state, Event.FAULT)
@@ -304,8 +360,10 @@ class Firmware:
 
     def update(self, t: float, period: float, inp: Inputs | None) -> Command:
         """checks -> estimates/state -> control -> output.  Never raises on bad input."""
-        causes, problems = self._check(inp)
+        causes, problems = self._check(t, period, inp)
         self.active_causes = causes
+        if inp is not None and not causes & Fault.ENCODER_INVALID:
+            self._last_theta = inp.theta_rad
         fade = self._channel_health(t, problems)
         self.boot()
         self._ticked = True
@@ -331,8 +389,6 @@ class Firmware:
                 self._fault(Fault.TORQUE_INVALID)
         self.last_output = out
         self._last_tau = tau
-        if inp is not None:
-            self._last_theta = inp.theta_rad
         shown = self.faults | self.channel_flags if self.channel_flags else self.faults
         self._last_tick = (t, inp, f, out, tau, shown, self.state, self.law_state.integrals, self.theta_f)
         if self.record:
@@ -343,9 +399,10 @@ class Firmware:
         """ARMED -> RUNNING when this tick's inputs are good and the driver is ready; -> IDLE
         (refused, nothing latched) when an input is bad or the driver is not ready in time."""
         bad = self._unready(causes)
-        if bad:
+        outside = "" if bad else self._outside_limits()
+        if bad or outside:
             self.state = next_state(self.state, Event.DISARM)
-            self._refuse("; ".join(describe(bad)))
+            self._refuse(self._explain(bad) if bad else outside)
             return
         if self._armed_at is None:
             self._armed_at = t

@@ -92,8 +92,9 @@ def describe(codec: Codec, latest: dict[str, dict]) -> dict:
             if sig in ("CRC", "AliveCounter"):
                 continue
             s = msg.get_signal_by_name(sig)
-            if s.choices and int(v) in s.choices and sig != "FaultFlags":
-                v = str(s.choices[int(v)])
+            if s.choices and sig != "FaultFlags":
+                raw = s.conversion.scaled_to_raw(v)  # the value table is of raw values (scaled ones such as V have markers)
+                v = str(s.choices[raw]) if raw in s.choices else v
             out[sig] = v
     flags = int(latest.get("FwStatus", {}).get("FaultFlags", 0))
     out["Faults"] = [str(n) for b, n in codec.db.get_message_by_name("FwStatus").get_signal_by_name("FaultFlags").choices.items() if b and flags & b]

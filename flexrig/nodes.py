@@ -27,7 +27,7 @@ from sim_plant.trajectory import METRIC_KEYS, Trajectory, metrics
 from .realtime import describe as describe_privileges
 from .realtime import freeze_heap, realtime_privileges
 from .rigfile import Rig
-from .simrun import check_torque_range, frame_counts, make_firmware, make_rig, rig_node
+from .simrun import frame_counts, make_firmware, make_rig, rig_node
 
 
 class Stop:
@@ -87,7 +87,6 @@ def _maybe_privileged(who: str, realtime: bool, run, *args):
 def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
                       telemetry: str | None, pace_timeout_s: float) -> dict:
     port = _port(bus, rig, "FIRMWARE", log, realtime)
-    check_torque_range(rig, port.codec)
     fw, hw = make_firmware(port, rig)
     fw.record = False  # a process may run for hours: stream telemetry, keep nothing per tick
     clock = RealTimeClock() if realtime else PacedClock(hw, pace_timeout_s)

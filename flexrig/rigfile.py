@@ -106,7 +106,7 @@ def _check_positive(where: str, obj, names) -> None:
 
 
 FIRMWARE_KEYS = {"kp_nm_per_rad", "kv_nms_per_rad", "theta_f_rad", "torque_limit_nm", "theta_min_rad", "theta_max_rad",
-                 "accumulation", "max_input_age_s", "overrun_fault_count", "channels"}
+                 "theta_margin_rad", "max_hub_velocity_rad_s", "accumulation", "max_input_age_s", "overrun_fault_count", "channels"}
 
 
 def _firmware(data: dict, rate_hz: float, where: str, limit_required: bool = False) -> FirmwareConfig:
@@ -123,7 +123,8 @@ def _firmware(data: dict, rate_hz: float, where: str, limit_required: bool = Fal
         # a vendor driver moves real hardware: no default torque limit (unset, the firmware refuses to arm)
         default_limit = None if limit_required else d.limits.torque_limit_nm
         limits = Limits(data.get("torque_limit_nm", default_limit), data.get("theta_min_rad", d.limits.theta_min_rad),
-                        data.get("theta_max_rad", d.limits.theta_max_rad))
+                        data.get("theta_max_rad", d.limits.theta_max_rad), data.get("theta_margin_rad", d.limits.theta_margin_rad),
+                        data.get("max_hub_velocity_rad_s", d.limits.max_hub_velocity_rad_s))
         return FirmwareConfig(rate_hz=rate_hz, gains=gains, limits=limits, theta_f_rad=data.get("theta_f_rad", d.theta_f_rad),
                               accumulation=data.get("accumulation", d.accumulation),
                               max_input_age_s=data.get("max_input_age_s", d.max_input_age_s),
@@ -211,9 +212,10 @@ def validate(rig: Rig) -> Rig:
     if d.profile == "flexrig" and d.watchdog_s == 0:
         raise RigFileError(f"{s} [driver].watchdog_s must be > 0 for the flexrig driver (its watchdog cannot be disabled)")
     try:
-        rig.codec()  # the profile's own checks: its IDs beside flexrig's, its mounting
+        codec = rig.codec()  # the profile's own checks: its IDs beside flexrig's, its mounting
     except DriverSetupError as e:
         raise RigFileError(f"{s} [driver]: {e}") from None
+    check_signal_ranges(rig, codec)
     if len(rig.strain_gauges) > 2:
         raise RigFileError(f"{s}: the strain amplifier has 2 inputs (StrainSample.Strain0/1), {len(rig.strain_gauges)} gauges given")
     for i, g in enumerate(rig.strain_gauges):
@@ -229,6 +231,31 @@ def validate(rig: Rig) -> Rig:
         raise RigFileError(f"{s} [accelerometer]: noise_m_s2 and latency_samples must be >= 0 (latency an integer)")
     rig.channel_sources()  # the wiring must exist
     return rig
+
+
+def check_signal_ranges(rig: Rig, codec) -> None:
+    """Every value the firmware may send or report must fit its signal (encode refuses what does
+    not): the torque limit the driver's torque signal and TorqueFw, the joint's plausible angles
+    HubAngleFw, and, with the flexrig driver, its angle and velocity MotorFeedback's."""
+    fw, s = rig.firmware, rig.source
+    lim = fw.limits.torque_limit_nm
+    drv = PROFILES[rig.driver.profile]
+    fits = []
+    if lim is not None:
+        carried = abs(rig.mounting.motor_torque_nm(lim)) if drv.motor_side else lim
+        if drv.torque_signal is not None:
+            fits.append(("torque_limit_nm", carried, drv.torque_signal))
+        fits.append(("torque_limit_nm", lim, ("FwTelemetry", "TorqueFw")))
+    lo, hi = fw.limits.plausible_theta_rad
+    fits += [("theta_min_rad - theta_margin_rad", lo, ("FwStatus", "HubAngleFw")), ("theta_max_rad + theta_margin_rad", hi, ("FwStatus", "HubAngleFw"))]
+    if drv.joint_message == "MotorFeedback":
+        fits += [("theta_min_rad - theta_margin_rad", lo, ("MotorFeedback", "EncoderAngle")),
+                 ("theta_max_rad + theta_margin_rad", hi, ("MotorFeedback", "EncoderAngle")),
+                 ("max_hub_velocity_rad_s", fw.limits.max_hub_velocity_rad_s, ("MotorFeedback", "HubVelocity"))]
+    for key, v, (msg, sig) in fits:
+        a, b = codec.signal_range(msg, sig)
+        if not (a <= v <= b and a <= -v <= b):
+            raise RigFileError(f"{s} [firmware]: {key} = {v:g} does not fit {msg}.{sig}, whose range is [{a:g}, {b:g}]")
 
 
 def with_overrides(rig: Rig, **fw) -> Rig:

@@ -6,7 +6,7 @@ import json
 import sys
 import time
 import uuid
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -38,21 +38,6 @@ class LockstepClock(SimulatedClock):
         self.advance(self.t)
 
 
-def check_torque_range(rig: Rig, codec: Codec) -> None:
-    """The firmware's torque limit must fit the driver's torque signal (else it would clip)."""
-    lim = rig.firmware.limits.torque_limit_nm
-    if lim is None:
-        return
-    drv = profile_class(rig.driver.profile)
-    sig = drv.torque_signal
-    if sig is None:
-        return
-    lo, hi = codec.signal_range(*sig)
-    carried = abs(rig.mounting.motor_torque_nm(lim)) if drv.motor_side else lim
-    if carried > min(-lo, hi):
-        raise RigFileError(f"{rig.source}: torque_limit_nm {lim} exceeds what {sig[0]}.{sig[1]} can carry ({hi} N m)")
-
-
 def make_model(rig: Rig):
     return build_model(rig.plant, rig.model.kind, rig.model.modes, rig.model.elements)
 
@@ -72,8 +57,12 @@ def make_driver_profile(rig: Rig, codec: Codec):
 
 
 def make_firmware(port: Port, rig: Rig) -> tuple[Firmware, FirmwareBus]:
-    fw = Firmware(rig.firmware)
-    return fw, FirmwareBus(port, rig.channel_sources(), fw.handle, fw.status, driver=make_driver_profile(rig, port.codec))
+    """The firmware and its bus side; the joint encoder's step (for the plausibility checks) is the
+    driver profile's."""
+    driver = make_driver_profile(rig, port.codec)
+    limits = replace(rig.firmware.limits, encoder_step_rad=driver.encoder_step_rad())
+    fw = Firmware(replace(rig.firmware, limits=limits))
+    return fw, FirmwareBus(port, rig.channel_sources(), fw.handle, fw.status, driver=driver)
 
 
 class SendOnlyPort:
@@ -120,7 +109,6 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
     exact ZOH plant and publishes the sensor frames of t_k), then the firmware reads those frames,
     computes and sends its torque.  Every frame is logged once, by its sender, at simulated time."""
     codec_fw, codec_rig, codec_op = rig.codec(), rig.codec(), rig.codec()  # each node keeps its own counters
-    check_torque_range(rig, codec_fw)
     channel = f"flexrig-{uuid.uuid4().hex[:8]}"
     factory = bus_factory or (lambda: LockstepBus(channel=channel))
     logger = open_logger(str(log_path)) if log_path else None

@@ -80,8 +80,9 @@ class Port:
                 listeners.append(logger)
             self._notifier = can.Notifier(bus, listeners, timeout=0.05)
 
-    def send(self, name: str, values: dict[str, float], t: float | None = None) -> bool:
-        fid, payload = self.codec.encode(name, values)
+    def send(self, name: str, values: dict[str, float], t: float | None = None, mark_out_of_range: bool = False) -> bool:
+        """Encode (refusing out-of-range values: hal.codec.SignalRangeError) and send."""
+        fid, payload = self.codec.encode(name, values, mark_out_of_range)
         return self.send_raw(fid, payload, t)
 
     def send_raw(self, fid: int, payload: bytes, t: float | None = None) -> bool:
@@ -124,13 +125,11 @@ class Port:
             m = self._pending.pop(0) if self._pending else self._recv_one(0.0)  # (wait() leaves at most one pending)
             if m is None:
                 return out
-            if m.is_error_frame or m.is_remote_frame:
-                continue
             if log is not None:
                 if t is not None:
                     m.timestamp = t
                 log.on_message_received(m)
-            r = decode(m.arbitration_id, m.data, m.is_extended_id)
+            r = decode(m.arbitration_id, m.data, m.is_extended_id, m.is_fd, m.is_remote_frame, m.is_error_frame)
             if r is not None and not isinstance(r, Drop):
                 out.append(r)
 

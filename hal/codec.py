@@ -17,6 +17,11 @@ from dbc import DBC_DIR
 DEFAULT_DBC = DBC_DIR / "flexrig.dbc"
 COUNTER = "AliveCounter"
 CRC = "CRC"
+# A status signal whose value table has these entries (raw values outside the signal's range)
+# sends them when its value does not fit, or does not exist: a receiver reads "out of range" or
+# "not available", never a clipped or invented number (J1939's error / not-available indicators).
+OUT_OF_RANGE = "OUT_OF_RANGE"
+NOT_AVAILABLE = "NOT_AVAILABLE"
 
 
 def _crc8h2f_table() -> tuple[int, ...]:
@@ -55,10 +60,17 @@ class Drop(Enum):
     COUNTER_JUMP = "counter_jump"
     REPEATED = "repeated"
     UNDECODABLE = "undecodable"
+    WRONG_FORMAT = "wrong_format"  # CAN FD where the message is classic CAN (or the reverse)
+    REMOTE_FRAME = "remote_frame"  # a remote request at a data message's ID: no data to act on
+    ERROR_FRAME = "error_frame"  # the controller's error frame (its ID carries error classes, not a message)
 
 
 class CodecError(ValueError):
     """The DBC files cannot be combined (an ID or a name used twice); one line naming both."""
+
+
+class SignalRangeError(CodecError):
+    """A value does not fit its signal; one line naming the message, the signal, the value and the range."""
 
 
 @dataclass(frozen=True)
@@ -73,6 +85,9 @@ class MessageSpec:
     ranges: dict[str, tuple[float, float]]
     e2e: bool = True  # has the profile-2 CRC and AliveCounter (a vendor protocol such as ODrive's has not)
     zeros: dict[str, float] = field(default_factory=dict)  # every signal at 0: what encode() starts from
+    units: dict[str, str] = field(default_factory=dict)
+    markers: dict[str, frozenset[str]] = field(default_factory=dict)  # signal -> its OUT_OF_RANGE / NOT_AVAILABLE entries
+    is_fd: bool = False
 
 
 @dataclass
@@ -112,6 +127,9 @@ class Codec:
                 ranges={s.name: (float(s.minimum), float(s.maximum)) for s in m.signals},
                 e2e={CRC, COUNTER} <= {s.name for s in m.signals},
                 zeros={s.name: 0 for s in m.signals},
+                units={s.name: s.unit or "" for s in m.signals},
+                markers={s.name: mk for s in m.signals if (mk := frozenset(map(str, (s.choices or {}).values())) & {OUT_OF_RANGE, NOT_AVAILABLE})},
+                is_fd=bool(m.is_fd),
             )
             self.by_name[m.name] = spec
             self.by_id[m.frame_id] = spec
@@ -158,11 +176,34 @@ class Codec:
         """Seed the next AliveCounter of a message (an operator resuming a sequence)."""
         self._tx_counter[name] = value & 0xF
 
-    def encode(self, name: str, values: dict[str, float]) -> tuple[int, bytes]:
+    def check_range(self, message: str, signal: str, value: float) -> None:
+        """Raise SignalRangeError unless value fits the signal (the same rule encode applies)."""
+        lo, hi = self.by_name[message].ranges[signal]
+        if not lo <= value <= hi:
+            raise self._range_error(self.by_name[message], signal, value)
+
+    def _range_error(self, spec: MessageSpec, signal: str, value) -> SignalRangeError:
+        lo, hi = spec.ranges[signal]
+        unit = spec.units.get(signal, "")
+        unit = f" {unit}" if unit else ""
+        return SignalRangeError(f"{spec.name}.{signal} = {value!r}{unit} is outside the signal's range [{lo:g}, {hi:g}]{unit}")
+
+    @staticmethod
+    def _marker(spec: MessageSpec, signal: str, value: float) -> str | None:
+        """The value-table entry that stands for a value that does not fit (None: the signal has none)."""
+        mk = spec.markers.get(signal, ())
+        if value != value and NOT_AVAILABLE in mk:
+            return NOT_AVAILABLE
+        return OUT_OF_RANGE if OUT_OF_RANGE in mk else None
+
+    def encode(self, name: str, values: dict[str, float], mark_out_of_range: bool = False) -> tuple[int, bytes]:
         """(frame_id, payload) with the sender's next AliveCounter and the E2E CRC.
 
-        Values outside a signal's DBC range are clipped to it (a sensor saturates, it does not
-        wrap); a non-finite value is a programming error upstream and raises ValueError."""
+        A value outside its signal's DBC range is refused (SignalRangeError naming the signal,
+        the value and the range): nothing is clipped into range.  With mark_out_of_range, a
+        signal whose value table has OUT_OF_RANGE (NOT_AVAILABLE for a non-finite value) sends
+        that entry instead: status values the firmware reports but does not bound, such as V.
+        Other signals are still refused."""
         spec = self.by_name[name]
         data = spec.zeros.copy()
         if spec.e2e:
@@ -171,13 +212,14 @@ class Codec:
         for sig, v in values.items():
             lo, hi = ranges[sig]
             if not lo <= v <= hi:  # (the DBC's ranges are finite, so NaN and inf always land here)
-                if not math.isfinite(v):
-                    raise ValueError(f"{name}.{sig}: cannot encode non-finite value {v!r}")
-                v = lo if v < lo else hi
+                v = self._marker(spec, sig, v) if mark_out_of_range else None
+                if v is None:
+                    raise self._range_error(spec, sig, values[sig])
             data[sig] = v
         self._tx_counter[name] = (self._tx_counter[name] + 1) & 0xF
-        # strict=False: every value was clipped to its DBC range just above, so cantools' own range
-        # check would only repeat that work (it is 60 % of the encode time).
+        # strict=False: every value was checked against its DBC range just above (with a message
+        # naming the signal and the range), so cantools' own check would only repeat that work
+        # (it is 60 % of the encode time).
         payload = spec.message.encode(data, scaling=True, padding=False, strict=False)
         if not spec.e2e:
             return spec.frame_id, bytes(payload)
@@ -197,16 +239,25 @@ class E2EReceiver:
         self.last: dict[int, int] = {}
         self.stats = E2EStats()
 
-    def decode(self, frame_id: int, data: bytes, is_extended: bool = False) -> tuple[str, dict] | Drop | None:
-        """(name, values), a Drop (counted), or None for a DBC message meant for another node."""
+    def decode(self, frame_id: int, data: bytes, is_extended: bool = False, is_fd: bool = False, is_remote: bool = False,
+               is_error: bool = False) -> tuple[str, dict] | Drop | None:
+        """(name, values), a Drop (counted), or None for a DBC message meant for another node.
+        A frame is acted on only in the format its message is defined in: classic or FD, a data
+        frame, never a remote or an error frame."""
         st = self.stats
         st.received += 1
+        if is_error:
+            return self._drop(Drop.ERROR_FRAME)
         spec = None if is_extended else self.codec.by_id.get(frame_id)
         if spec is None:
             return self._drop(Drop.UNKNOWN_ID)
         if self.accept is not None and spec.name not in self.accept:
             st.ignored += 1
             return None
+        if is_remote:
+            return self._drop(Drop.REMOTE_FRAME)
+        if is_fd != spec.is_fd:
+            return self._drop(Drop.WRONG_FORMAT)
         if len(data) != spec.length:
             return self._drop(Drop.WRONG_LENGTH)
         if spec.e2e:

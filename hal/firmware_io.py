@@ -100,18 +100,16 @@ class FirmwareBus:
                 values = status_values(name, st)
                 if name == "FwTelemetry":
                     values["OpCounterEcho"] = self.op_counter_echo
-                self.port.send(name, values, t)
-
-
-def _finite(x: float) -> float:
-    return x if math.isfinite(x) else 0.0
+                self.port.send(name, values, t, mark_out_of_range=True)
 
 
 def status_values(name: str, st: Status) -> dict[str, float]:
+    """The status frame's signals.  A value that does not exist (NaN) or does not fit goes out as
+    the signal's NOT_AVAILABLE / OUT_OF_RANGE entry (Port.send with mark_out_of_range)."""
     if name == "FwStatus":
         return {"FwState": int(st.state), "FaultFlags": int(st.faults), "ConfigResult": int(st.last_result),
-                "ActiveChannels": st.active_channels, "OverrunCount": min(st.overruns, 255), "HubAngleFw": _finite(st.theta_rad)}
+                "ActiveChannels": st.active_channels, "OverrunCount": min(st.overruns, 255), "HubAngleFw": st.theta_rad}
     if name == "FwTelemetry":
-        return {"TorqueFw": st.tau_nm, "LyapunovCtrl": _finite(st.v_ctrl), "DtMargin": _finite(st.dt_margin)}
-    acc = list(st.integrals[:3]) + [0.0] * (3 - min(3, len(st.integrals)))
-    return {f"Accum{i}": _finite(a) for i, a in enumerate(acc)}
+        return {"TorqueFw": st.tau_nm, "LyapunovCtrl": st.v_ctrl, "DtMargin": st.dt_margin}
+    acc = list(st.integrals[:3]) + [math.nan] * (3 - min(3, len(st.integrals)))  # a channel not fitted: not available
+    return {f"Accum{i}": a for i, a in enumerate(acc)}

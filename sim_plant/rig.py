@@ -26,6 +26,10 @@ from .odrive_sim import SimODrive
 
 SENSOR_TX = ["StrainSample", "TipAccel"]
 DRIVER_STATUS = {"DISABLED": 0, "ENABLED": 1, "WATCHDOG_TRIPPED": 2, "FAULT": 3}  # DBC VAL_ DriverStatus
+# A device whose reading does not fit its frame's signal sends full scale and says so in its status
+# signal (an amplifier's OVERRANGE, a drive's FAULT), as real converters do; the codec never clips.
+OVERRANGE_STATUS = {"MotorFeedback": ("DriverStatus", "FAULT"), "StrainSample": ("AmpStatus", "OVERRANGE"),
+                    "TipAccel": ("AccelStatus", "OVERRANGE")}
 
 
 @dataclass(frozen=True)
@@ -142,9 +146,7 @@ class CanRig:
         self.t_rec: list[float] = []
         self.X_rec: list[np.ndarray] = []
         self.tau_rec: list[float] = []
-        lo, hi = port.codec.signal_range("StrainSample", "Strain0")
         self._strain_signals = [f"Strain{i}" for i in range(len(gauges))]
-        self._strain_range = (lo, hi)
         self.injections = injections
         self._last_payload: dict[str, tuple[int, bytes]] = {}
         self._delayed: deque = deque()
@@ -193,7 +195,7 @@ class CanRig:
         due = self.schedule.due_now(self.t)
         names = list(dict.fromkeys(self._every_step + due)) if force else due
         for name in names:
-            self._emit(name, *self.port.codec.encode(name, self.sample(name)))
+            self._emit(name, *self.port.codec.encode(name, self._at_full_scale(name, self.sample(name))))
         if self._on("frame-flood"):
             self._flood()
         if self._delayed and not self._on("delay"):
@@ -230,6 +232,25 @@ class CanRig:
             self.port.send_raw(fid, data, self.t)
             self.injected_frames += 1
 
+    def _at_full_scale(self, name: str, values: dict[str, float]) -> dict[str, float]:
+        """values, with any reading beyond its signal's range sent at full scale and the device's
+        status set to its over-range value (from the DBC's value table)."""
+        spec = self.port.codec.spec(name)
+        over = [sig for sig, v in values.items() if not spec.ranges[sig][0] <= v <= spec.ranges[sig][1]]
+        if not over:
+            return values
+        out = dict(values)
+        for sig in over:
+            lo, hi = spec.ranges[sig]
+            v = out[sig]
+            if v == v:  # (a NaN reading would be a bug of the rig: left for encode to refuse)
+                out[sig] = lo if v < lo else hi
+        status = OVERRANGE_STATUS.get(name)
+        if status is not None:
+            sig, label = status
+            out[sig] = next(k for k, v in spec.message.get_signal_by_name(sig).choices.items() if str(v) == label)
+        return out
+
     # ---- sensors ---------------------------------------------------------------------------
     def sample(self, name: str) -> dict[str, float]:
         p = self.plant
@@ -242,8 +263,7 @@ class CanRig:
         return self._accel()
 
     def _strain(self) -> dict[str, float]:
-        lo, hi = self._strain_range
-        vals, over = [], False
+        vals = []
         x, tau = self.plant.x, self.plant.tau
         for g, m in zip(self.gauges, self.gauge_maps):
             eps = g.neutral_axis_m * m(x, tau) * 1e6 + g.bias_ustrain
@@ -251,11 +271,10 @@ class CanRig:
             if sigma:
                 eps += self.rng.normal(0.0, sigma)
             eps = round(eps / g.adc_step_ustrain) * g.adc_step_ustrain
-            over |= not lo <= eps <= hi
             vals.append(eps)
         vals = self.strain_delay(tuple(vals))
         out = dict(zip(self._strain_signals, vals))
-        out["AmpStatus"] = 1 if over else 0
+        out["AmpStatus"] = 0  # (OVERRANGE when a reading does not fit the frame: _at_full_scale)
         return out
 
     def _accel(self) -> dict[str, float]:

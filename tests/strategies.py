@@ -81,8 +81,11 @@ def gains(draw, L: float, max_channels: int = 3, kinds=("strain", "acceleration"
     return Gains(draw(log_uniform(0.5, 100.0)), draw(log_uniform(0.5, 50.0)), chans)
 
 
-def firmware_config(g: Gains, theta_f: float, rate_hz: float, torque_limit: float = 1e6) -> FirmwareConfig:
-    return FirmwareConfig(rate_hz=rate_hz, gains=g, limits=Limits(torque_limit_nm=torque_limit), theta_f_rad=theta_f)
+def firmware_config(g: Gains, theta_f: float, rate_hz: float, torque_limit: float = 1e6, max_velocity: float = 1e3) -> FirmwareConfig:
+    """The properties are of the law on any plant: the joint's plausibility bounds (a real rig's
+    hub speed and travel) are set wide enough not to act, unless a test asks for them."""
+    limits = Limits(torque_limit_nm=torque_limit, theta_margin_rad=1e3, max_hub_velocity_rad_s=max_velocity)
+    return FirmwareConfig(rate_hz=rate_hz, gains=g, limits=limits, theta_f_rad=theta_f)
 
 
 setpoints = st.floats(-1.5, 1.5).filter(lambda v: abs(v) > 0.05)

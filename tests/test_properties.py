@@ -19,7 +19,7 @@ import numpy as np
 from hypothesis import assume, example, given
 from hypothesis import strategies as st
 
-from firmware_model import Channel, Firmware, FirmwareConfig, Gains, Loop, SimulatedClock, State
+from firmware_model import Channel, Fault, Firmware, FirmwareConfig, Gains, Loop, SimulatedClock, State
 from flexrig.rigfile import load_rig
 from hal.bus import Port
 from hal.codec import Codec
@@ -116,12 +116,15 @@ def test_4_inside_the_sampled_data_condition_V_rises_at_most_O_dt3(data):
 
 
 def test_4_far_outside_the_condition_V_grows():
-    """kf so large that dt > 2 kv / (kp + kf f^2) at 1 kHz: the sampled loop pumps energy in."""
+    """kf so large that dt > 2 kv / (kp + kf f^2) at 1 kHz: the sampled loop pumps energy in, until
+    the hub turns faster than it plausibly can and the firmware takes the torque off."""
     g = Gains(14.58, 5.83, (Channel("strain", 0.0, 2e6),))
-    run = run_direct(build_model(PAPER, "amm", 4), firmware_config(g, 0.5, 1000.0), 2.0)
+    run = run_direct(build_model(PAPER, "amm", 4), firmware_config(g, 0.5, 1000.0, max_velocity=10.0), 2.0)
     margins = np.array([r.dt_margin for r in run.firmware.records])
     V = run.trajectory.lyapunov
-    assert np.min(margins) < -1.0
+    assert run.firmware.state is State.FAULT and run.firmware.faults == Fault.ENCODER_INVALID
+    assert "max_hub_velocity_rad_s" in run.firmware.fault_reasons[Fault.ENCODER_INVALID]
+    assert np.nanmin(margins) < -1.0
     assert max_increase(V) > 0.1 * V[0]
     dV, bound = sampled_rise_bound(run)
     assert np.any(dV > 0) and np.all(np.isinf(bound[margins[:-1] < 0]))

@@ -101,10 +101,10 @@ def test_missing_inputs_in_idle_do_not_fault_but_do_in_running():
 
 def test_setpoint_change_while_running_is_accepted_and_used():
     fw = running()
-    assert fw.set_setpoint(0.2) is CommandResult.ACCEPTED
-    cmd = fw.update(1e-3, 1e-3, Inputs(0.2, 0.0, 0.0, (0.0,), (0.0,)))
+    assert fw.set_setpoint(0.1) is CommandResult.ACCEPTED
+    cmd = fw.update(1e-3, 1e-3, Inputs(0.1, 0.0, 0.0, (0.0,), (0.0,)))
     assert cmd.torque_nm == 0.0 + 0.0  # at the new setpoint, at rest, no strain: zero torque
-    assert fw.set_setpoint(10.0) is CommandResult.REJECTED_VALUE and fw.theta_f == 0.2
+    assert fw.set_setpoint(10.0) is CommandResult.REJECTED_VALUE and fw.theta_f == 0.1
     assert fw.set_setpoint(math.nan) is CommandResult.REJECTED_VALUE
     fw.estop()
     assert fw.set_setpoint(0.1) is CommandResult.REJECTED_STATE

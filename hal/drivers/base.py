@@ -134,6 +134,11 @@ class DriverProfile(ABC):
     @abstractmethod
     def joint(self, t: float) -> JointReading: ...
 
+    def encoder_step_rad(self) -> float:
+        """One count of the joint encoder at the hub (rad): the slack of the firmware's angle-step
+        plausibility check.  0 when the protocol carries an estimate with no fixed step."""
+        return 0.0
+
     @abstractmethod
     def write(self, port: Port, t: float, torque_nm: float, state: State) -> bool:
         """Send this tick's torque (and any state request the firmware state implies); True if

@@ -9,7 +9,7 @@ from firmware_model import State
 from ..bus import Port
 from .base import DriverProfile, DriverSetupError, JointReading, Mounting
 
-DRIVER_FAULT_STATES = {2: "WATCHDOG_TRIPPED", 3: "FAULT"}  # DriverStatus (DBC value table)
+HEALTHY = ("DISABLED", "ENABLED")  # DriverStatus entries of a working driver; any other value (in the table or not) is a fault
 
 
 class FlexrigDriver(DriverProfile):
@@ -26,11 +26,19 @@ class FlexrigDriver(DriverProfile):
         if setup.mounting != Mounting():
             raise DriverSetupError("[mounting] applies to vendor drivers; the flexrig driver reports the hub angle itself")
 
+    def __init__(self, setup, torque_limit_nm, codec):
+        super().__init__(setup, torque_limit_nm, codec)
+        self.status_names = {int(k): str(v) for k, v in codec.spec("MotorFeedback").message.get_signal_by_name("DriverStatus").choices.items()}
+        self.healthy = frozenset(k for k, v in self.status_names.items() if v in HEALTHY)
+
     def joint(self, t: float) -> JointReading:
         fb = self.sensors["MotorFeedback"]
         v = fb.values
         return JointReading(float(v.get("EncoderAngle", math.nan)), float(v.get("HubVelocity", math.nan)), t - fb.seen_t,
-                            v.get("DriverStatus", 0) in DRIVER_FAULT_STATES, True)
+                            fb.updates > 0 and v["DriverStatus"] not in self.healthy, True)
+
+    def encoder_step_rad(self) -> float:
+        return self.codec.resolution("MotorFeedback", "EncoderAngle")
 
     def write(self, port: Port, t: float, torque_nm: float, state: State) -> bool:
         return port.send("TorqueCommand", {"TorqueCmd": torque_nm, "DriveEnable": int(state is State.RUNNING)}, t)
@@ -44,7 +52,9 @@ class FlexrigDriver(DriverProfile):
         if not fb.updates:
             return "no MotorFeedback from the hub driver"
         st = int(fb.get("DriverStatus", 0))
-        return f"hub driver reports {DRIVER_FAULT_STATES[st]}" if st in DRIVER_FAULT_STATES else ""
+        if st in self.healthy:
+            return ""
+        return f"hub driver reports {self.status_names[st]}" if st in self.status_names else f"hub driver reports DriverStatus {st}, which its DBC does not define"
 
     def describe(self, name: str, v: dict) -> str:
         return f"theta {v['EncoderAngle']:+.4f} rad  thetadot {v['HubVelocity']:+.3f} rad/s  status {int(v['DriverStatus'])}"
