@@ -95,6 +95,7 @@ def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: flo
     loop = Loop(fw, hw, clock, rig.run.rate_hz, keep=10_000)
 
     refused = [""]
+    told: set = set()
 
     def after_tick() -> None:
         if stream is not None:
@@ -106,6 +107,12 @@ def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: flo
             if fw.refusal:
                 detail = hw.driver.problem(clock.now())
                 print(f"flexrig firmware: arm refused: {fw.refusal}" + (f" ({detail})" if detail else ""), file=sys.stderr, flush=True)
+        if len(fw.fault_reasons) != len(told):  # say why a fault latched, once per fault (until a reset clears them)
+            told.intersection_update(fw.fault_reasons)
+            for flag, why in fw.fault_reasons.items():
+                if flag not in told:
+                    told.add(flag)
+                    print(f"flexrig firmware: {fw.state.name}: {flag.name}: {why}", file=sys.stderr, flush=True)
 
     loop.after_tick = after_tick
     stop = Stop()
@@ -127,7 +134,8 @@ def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: flo
         stop.restore()
         if stream is not None:
             stream.close()
-    return {"final_state": fw.state.name, "faults": int(fw.faults), "ticks": loop.stats.ticks, "overruns": loop.stats.overruns,
+    return {"final_state": fw.state.name, "faults": int(fw.faults), "fault_reasons": {f.name: w for f, w in fw.fault_reasons.items()},
+            "ticks": loop.stats.ticks, "overruns": loop.stats.overruns,
             "theta_rad": th if math.isfinite(th := fw.status().theta_rad) else None, **frame_counts({"firmware": port})}
 
 

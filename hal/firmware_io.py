@@ -14,7 +14,6 @@ from .drivers import DriverProfile, DriverSetup, FlexrigDriver
 from .ports import ChannelSource, SensorPort
 
 STATUS_MESSAGES = ["FwStatus", "FwTelemetry", "FwAccum"]
-REQUESTS = {1: "arm", 2: "disarm", 3: "reset", 4: "setpoint"}
 
 
 class FirmwareBus:
@@ -28,7 +27,9 @@ class FirmwareBus:
         self.sensors: dict[str, SensorPort] = {n: SensorPort() for n in ("StrainSample", "TipAccel")}
         self.schedule = Schedule(port.codec, STATUS_MESSAGES)
         self._staged_kf: tuple[float, float] = (math.nan, math.nan)
-        self.requests = 0
+        # OperatorCommand.Request's value table: code -> request kind ('none' is a no-op: an echo ping)
+        choices = port.codec.spec("OperatorCommand").message.get_signal_by_name("Request").choices
+        self.request_kinds = {int(k): str(v).lower() for k, v in choices.items()}
         self.op_counter_echo = 0
         self.bus_fault_ticks = bus_fault_ticks  # this many ticks in a row with the command unsent -> bus fault
         self.failed_ticks = 0
@@ -71,14 +72,13 @@ class FirmwareBus:
                       self.failed_ticks >= self.bus_fault_ticks, j.ready)
 
     def _operator(self, name: str, v: dict, t: float) -> None:
-        self.requests += 1
         if name == "EStop":
             if v.get("EStopActive"):
                 self.handle(Request("estop"))
         elif name == "OperatorCommand":
             self.op_counter_echo = int(v["AliveCounter"])
-            kind = REQUESTS.get(int(v["Request"]))
-            if kind is not None:
+            kind = self.request_kinds.get(int(v["Request"]), "undefined")  # a code the DBC does not define: rejected
+            if kind != "none":
                 res = self.handle(Request(kind, value=float(v["Setpoint"])))
                 if kind == "reset" and res is CommandResult.ACCEPTED:
                     self.driver.clear_errors(self.port, t)
