@@ -25,11 +25,23 @@ def _positive(name: str, value, unit: str) -> None:
         raise ConfigError(f"{name} must be > 0 {unit}, got {value!r}")
 
 
-def reject_unknown(cls, data: dict, what: str) -> None:
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ConfigError(f"unknown {what} key(s): {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+def _at_least(name: str, value, unit: str, lo: float = 0.0) -> None:
+    if _finite(name, value, unit) < lo:
+        raise ConfigError(f"{name} must be >= {lo:g} {unit}, got {value!r}")
+
+
+# Tare and drift limits per measurement kind, in the kind's f units (Lemma 1 needs f = 0 at rest):
+# (largest offset a working sensor has, largest spread of a still arm's samples, drift that warns,
+# drift that takes the channel out).  Strain is y'' in 1/m: with a gauge 1 mm from the neutral axis
+# (the paper's rig) 1 1/m is 1000 microstrain, so 2000, 50, 20 and 50 microstrain; acceleration in
+# m/s^2 (a MEMS part's zero-g offset is about 0.5).  The other kinds have no sensor on the rig.
+ZERO_LIMITS: dict[str, tuple[float, float, float, float]] = {
+    "strain": (2.0, 0.05, 0.02, 0.05),
+    "acceleration": (2.0, 0.5, 0.2, 0.5),
+    "deflection": (0.02, 1e-3, 5e-4, 1e-3),
+    "rotation": (0.05, 2e-3, 1e-3, 2e-3),
+    "shear": (20.0, 0.5, 0.2, 0.5),
+}
 
 
 @dataclass(frozen=True)
@@ -42,10 +54,24 @@ class Channel:
     location_m: float = 0.0
     kf: float = 500.0
     range_f: float = math.inf  # |f| beyond this is out of range: the channel goes out of service
+    # tare and drift, in f's unit (None: the kind's default, ZERO_LIMITS)
+    zero_max_offset_f: float | None = None  # a larger offset at zeroing means a broken or unbalanced sensor: arming refused
+    zero_max_spread_f: float | None = None  # a larger standard deviation over the zeroing window: arming refused
+    drift_warn_f: float | None = None  # a settled mean beyond this while RUNNING: CHANNEL_DRIFT
+    drift_limit_f: float | None = None  # beyond this: the channel leaves service until the next zeroing
 
     def __post_init__(self) -> None:
         if self.kind not in CHANNEL_KINDS:
             raise ConfigError(f"channel kind must be one of {', '.join(CHANNEL_KINDS)}, got {self.kind!r}")
+        names = ("zero_max_offset_f", "zero_max_spread_f", "drift_warn_f", "drift_limit_f")
+        for name, default in zip(names, ZERO_LIMITS[self.kind]):
+            v = getattr(self, name)
+            if v is None:
+                object.__setattr__(self, name, default)
+            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+                raise ConfigError(f"channel {name} must be > 0 (inf for no limit), got {v!r}")
+        if not self.drift_warn_f <= self.drift_limit_f:
+            raise ConfigError(f"channel drift_warn_f ({self.drift_warn_f}) must be <= drift_limit_f ({self.drift_limit_f})")
         _finite("channel location_m", self.location_m, "m")
         if self.location_m < 0:
             raise ConfigError(f"channel location_m must be >= 0 m, got {self.location_m!r}")
@@ -132,6 +158,9 @@ class FirmwareConfig:
     channel_fade_s: float = 0.05  # a lost channel's last term fades to zero over this time
     channel_recover_s: float = 0.2  # a lost channel returns after being healthy this long
     driver_ready_timeout_s: float = 1.0  # after arming, the driver must be ready (closed loop) within this
+    zero_window_s: float = 0.2  # at arming each channel is averaged this long and that offset removed (0: no zeroing)
+    zero_max_velocity_rad_s: float = 0.05  # the hub counts as still below this (zeroing, drift watch)
+    drift_window_s: float = 1.0  # while RUNNING and still, each channel's mean over this long is checked for drift
 
     def __post_init__(self) -> None:
         _positive("rate_hz", self.rate_hz, "Hz")
@@ -139,6 +168,11 @@ class FirmwareConfig:
         _positive("channel_fade_s", self.channel_fade_s, "s")
         _positive("channel_recover_s", self.channel_recover_s, "s")
         _positive("driver_ready_timeout_s", self.driver_ready_timeout_s, "s")
+        _at_least("zero_window_s", self.zero_window_s, "s")
+        if self.zero_window_s >= self.driver_ready_timeout_s:
+            raise ConfigError(f"zero_window_s ({self.zero_window_s} s) must be shorter than driver_ready_timeout_s ({self.driver_ready_timeout_s} s)")
+        _positive("zero_max_velocity_rad_s", self.zero_max_velocity_rad_s, "rad/s")
+        _positive("drift_window_s", self.drift_window_s, "s")
         if self.accumulation not in ACCUMULATIONS:
             raise ConfigError(f"accumulation must be one of {', '.join(ACCUMULATIONS)}, got {self.accumulation!r}")
         if isinstance(self.overrun_fault_count, bool) or not isinstance(self.overrun_fault_count, int) or self.overrun_fault_count < 1:
@@ -148,3 +182,8 @@ class FirmwareConfig:
     @property
     def period_s(self) -> float:
         return 1.0 / self.rate_hz
+
+    @property
+    def zero_ticks(self) -> int:
+        """Samples in the zeroing window (0: no zeroing)."""
+        return int(round(self.zero_window_s * self.rate_hz))

@@ -1,6 +1,6 @@
 """Fault flags, declared once.  Each has a one-line description; the DBC's value tables use the
-same names.  LATCHING faults stop torque (FAULT state) until an explicit reset; CHANNEL_FLAGS
-take a feedback channel out of service (DEGRADED, joint PD on the rest) while they last."""
+same names.  LATCHING faults stop torque (FAULT state) until an explicit reset; the channel
+flags take a feedback channel out of service (DEGRADED, joint PD on the rest) while they last."""
 from __future__ import annotations
 
 from enum import IntFlag
@@ -18,6 +18,7 @@ class Fault(IntFlag):
     DRIVER_FAULT = 1 << 7
     BUS_ERROR = 1 << 8
     DEGRADED = 1 << 9
+    CHANNEL_DRIFT = 1 << 10
 
 
 DESCRIPTIONS: dict[Fault, str] = {
@@ -31,11 +32,11 @@ DESCRIPTIONS: dict[Fault, str] = {
     Fault.DRIVER_FAULT: "the motor driver reports a fault (or its status is missing), or it left its torque-applying state while RUNNING",
     Fault.BUS_ERROR: "the bus could not carry the command (bus_fault_ticks ticks in a row after retries)",
     Fault.DEGRADED: "running without one or more feedback channels (joint PD on the rest)",
+    Fault.CHANNEL_DRIFT: "a channel's settled mean moved from zero beyond drift_warn_f (beyond drift_limit_f it leaves service until the next zeroing)",
 }
 
 LATCHING = Fault.ENCODER_STALE | Fault.ENCODER_INVALID | Fault.TORQUE_INVALID | Fault.OVERRUN | Fault.DRIVER_FAULT | Fault.BUS_ERROR
-# Not latching: they describe the channels' condition now, and clear when the channel recovers.
-CHANNEL_FLAGS = Fault.CHANNEL_STALE | Fault.CHANNEL_INVALID | Fault.DEGRADED
+# The others describe the channels' condition now, and clear when the channel recovers.
 
 
 def describe(flags: Fault) -> list[str]:

@@ -15,6 +15,7 @@ from .faults import LATCHING, Fault, describe
 from .law import LawOutput, LawState, Measurement, control_step
 from .states import Event, State, next_state
 from .telemetry import TickRecord
+from .zeroing import Drift, Zeroing, ZeroState
 
 
 class Inputs(NamedTuple):
@@ -68,6 +69,8 @@ class Status:
     dt_margin: float
     overruns: int
     active_channels: int  # bit mask
+    zero_state: ZeroState = ZeroState.NONE
+    zero_offsets: tuple[float, ...] = ()  # each channel's offset removed since the last tare (f units)
 
 
 class CommandResult(IntEnum):
@@ -109,8 +112,11 @@ class Firmware:
         self._last_tau = 0.0
         self._ticked = False
         self._armed_at: float | None = None  # loop time of the first tick in ARMED
+        self.running_since: float | None = None  # loop time of the first RUNNING tick since the last arm
         self.refusal = ""  # why the last arm request was refused ('' if it was not)
         self._plausible_theta = config.limits.plausible_theta_rad
+        drift_ticks = max(1, int(round(config.drift_window_s * config.rate_hz)))
+        self.zeroing = Zeroing(self.gains.channels, config.zero_ticks, drift_ticks, config.zero_max_velocity_rad_s)
 
     # ---- operator requests (between ticks) ------------------------------------------------
     def boot(self) -> None:
@@ -141,8 +147,18 @@ class Firmware:
         if reason:
             return self._refuse(reason)
         self.refusal = ""
-        self._armed_at = None
-        return self._event(Event.ARM)
+        self._armed_at = self.running_since = None
+        result = self._event(Event.ARM)
+        self.zeroing.start()  # (accepted) the tare of this arm; RUNNING once it completes
+        return result
+
+    def zero(self) -> CommandResult:
+        """Zero the channels now (IDLE only): the window runs over the next ticks; FwZero's
+        ZeroState tells ZEROED or why it was refused.  Offsets never change while RUNNING."""
+        if self.state is not State.IDLE:
+            return self._answer(CommandResult.REJECTED_STATE)
+        self.zeroing.start()
+        return self._answer(CommandResult.ACCEPTED)
 
     def arm_problem(self) -> str:
         """Why arming would be refused now ('' if it would not), from the last tick's inputs."""
@@ -168,8 +184,9 @@ class Firmware:
                          for f, d in zip((f for f in Fault if f and f in flags), describe(flags)))
 
     def _unready(self, causes: Fault) -> Fault:
-        """What in a tick's inputs forbids arming: a latching cause or a channel problem."""
-        return (causes & LATCHING) | (self.channel_flags & ~Fault.DEGRADED)
+        """What in a tick's inputs forbids arming: a latching cause or a channel problem (drift
+        excepted: arming zeroes again)."""
+        return (causes & LATCHING) | (self.channel_flags & ~(Fault.DEGRADED | Fault.CHANNEL_DRIFT))
 
     def _refuse(self, reason: str) -> CommandResult:
         self.refusal = reason
@@ -214,11 +231,12 @@ class Firmware:
         if len(gains.channels) != len(self.gains.channels):
             return self._answer(CommandResult.REJECTED_VALUE)  # the channel wiring is fixed by the rig
         self.gains = gains
+        self.zeroing.channels = gains.channels  # (the same sensors: only kf changed)
         return self._answer(CommandResult.ACCEPTED)
 
     def handle(self, req: Request) -> CommandResult:
         """Dispatch an operator request; unknown kinds and bad gains are rejected, never raised."""
-        simple = {"arm": self.arm, "disarm": self.disarm, "reset": self.reset, "estop": self.estop}
+        simple = {"arm": self.arm, "disarm": self.disarm, "reset": self.reset, "estop": self.estop, "zero": self.zero}
         if req.kind in simple:
             return simple[req.kind]()
         if req.kind == "setpoint":
@@ -247,6 +265,8 @@ class Firmware:
             dt_margin=out.dt_margin if out and out.valid else math.nan,
             overruns=self.overruns,
             active_channels=sum(1 << i for i, c in enumerate(self.gains.channels) if c.kf > 0 and self.ch_active[i]),
+            zero_state=self.zeroing.state,
+            zero_offsets=self.zeroing.offsets,
         )
 
     def note_overruns(self, consecutive: int) -> None:
@@ -364,11 +384,19 @@ class Firmware:
         self.active_causes = causes
         if inp is not None and not causes & Fault.ENCODER_INVALID:
             self._last_theta = inp.theta_rad
+        z = self.zeroing
+        drifted = any(z.drift)
+        if drifted:  # beyond its limit a channel leaves service until the next tare
+            problems = [p | Fault.CHANNEL_DRIFT if d is Drift.LIMIT else p for p, d in zip(problems, z.drift)]
         fade = self._channel_health(t, problems)
+        if drifted:
+            self.channel_flags |= Fault.CHANNEL_DRIFT | Fault.DEGRADED
         self.boot()
         self._ticked = True
         if self.state is State.ARMED:
-            self._verify_arming(t, inp, causes)
+            self._verify_arming(t, inp, causes, problems)
+        elif z.busy:
+            self._zero_sample(inp, causes, problems)  # a tare asked for in IDLE
         if causes and causes & LATCHING and self.state is State.RUNNING:
             self._fault(causes & LATCHING)
         elif self.state is State.RUNNING and inp is not None and not inp.driver_ready:
@@ -377,7 +405,10 @@ class Firmware:
         tau = 0.0
         n = len(self.gains.channels)
         f = inp.f if inp is not None and len(inp.f) == n else (math.nan,) * n  # wrong shape: no channel usable
+        if z.shift:
+            f = tuple(v - o for v, o in zip(f, z.offsets))
         if self.state is State.RUNNING:
+            z.watch(inp.thetadot_rad_s, f, not any(problems))
             meas = Measurement(inp.theta_rad, inp.thetadot_rad_s, f)
             self.law_state, out = control_step(
                 self.law_state, meas, self.theta_f, self.gains, self.config.limits.torque_limit_nm, period, self.config.accumulation,
@@ -395,22 +426,41 @@ class Firmware:
             self.records.append(self.last_record)
         return Command(tau, self.state, shown)
 
-    def _verify_arming(self, t: float, inp: Inputs | None, causes: Fault) -> None:
-        """ARMED -> RUNNING when this tick's inputs are good and the driver is ready; -> IDLE
-        (refused, nothing latched) when an input is bad or the driver is not ready in time."""
+    def _verify_arming(self, t: float, inp: Inputs | None, causes: Fault, problems: list[Fault]) -> None:
+        """ARMED -> RUNNING once the tare is done, with this tick's inputs good and the driver
+        ready; -> IDLE (refused, nothing latched) when an input is bad, the tare is refused or the
+        driver is not ready in time.  The tick that completes the tare still outputs no torque:
+        RUNNING starts on the next, with the offsets of the whole window."""
         bad = self._unready(causes)
         outside = "" if bad else self._outside_limits()
         if bad or outside:
+            self.zeroing.abort("arming was refused")
             self.state = next_state(self.state, Event.DISARM)
             self._refuse(self._explain(bad) if bad else outside)
             return
         if self._armed_at is None:
             self._armed_at = t
+        z = self.zeroing
+        if z.busy:
+            self._zero_sample(inp, causes, problems)
+            if z.state is not ZeroState.ZEROING and z.state is not ZeroState.ZEROED:
+                self.state = next_state(self.state, Event.DISARM)
+                self._refuse(z.reason)
+            return
         if inp.driver_ready:
             self.state = next_state(self.state, Event.READY)  # this tick is the first sample
+            self.running_since = t
         elif t - self._armed_at >= self.config.driver_ready_timeout_s - 1e-12:
             self.state = next_state(self.state, Event.DISARM)
             self._refuse(f"the driver did not become ready within driver_ready_timeout_s = {self.config.driver_ready_timeout_s} s")
+
+    def _zero_sample(self, inp: Inputs | None, causes: Fault, problems: list[Fault]) -> None:
+        """This tick's sample into the tare window (an unusable hub sample refuses the tare)."""
+        if self.state not in (State.IDLE, State.ARMED):
+            return self.zeroing.abort(f"zeroing was interrupted by {self.state.name}")
+        if inp is None or causes & (Fault.ENCODER_STALE | Fault.ENCODER_INVALID):
+            return self.zeroing.abort("no usable hub sample during zeroing")
+        self.zeroing.add(inp.thetadot_rad_s, inp.f, [not p for p in problems])
 
     @property
     def last_record(self) -> TickRecord | None:

@@ -3,6 +3,7 @@ same run.  Medians and percentiles, never single samples.  `--quick` shortens ev
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 import os
 import subprocess
 import sys
@@ -47,6 +48,7 @@ class ReplayBus(can.BusABC):
 def bench_tick(n: int) -> dict:
     """decode the tick's input frames + E2E + checks + control law + encode the command."""
     rig = load_rig(None)
+    rig = replace(rig, firmware=replace(rig.firmware, zero_window_s=0.0))  # RUNNING from the first timed tick
     bus = ReplayBus()
     codec = Codec()
     port = Port(bus, codec, codec.messages_for("FIRMWARE"))

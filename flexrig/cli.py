@@ -182,14 +182,15 @@ def cmd_sim(a) -> int:
             from sim_plant.direct_jit import run_direct_compiled
 
             traj = run_direct_compiled(model, rig.firmware, rig.run.duration_s)  # None: a tick left the healthy path
-        if traj is not None:
+        if traj is not None:  # (it starts at regulation: the zeroing of ideal sensors at rest finds offsets 0)
             summ = metrics(traj)
-            summ.update(ticks=len(traj.t) - 1, rate_hz=rig.run.rate_hz, overruns=0, final_state="RUNNING", engine="compiled")
+            summ.update(ticks=len(traj.t) - 1, rate_hz=rig.run.rate_hz, overruns=0, regulation_start_s=rig.firmware.zero_ticks / rig.run.rate_hz,
+                        final_state="RUNNING", engine="compiled")
         else:
             run = run_direct(model, rig.firmware, rig.run.duration_s)
             summ = metrics(run.trajectory)
-            summ.update(ticks=run.loop.stats.ticks, rate_hz=rig.run.rate_hz, overruns=run.loop.stats.overruns,
-                        final_state=run.firmware.state.name, engine="firmware")
+            summ.update(ticks=len(run.trajectory.t) - 1, rate_hz=rig.run.rate_hz, overruns=run.loop.stats.overruns,
+                        regulation_start_s=run.firmware.running_since, final_state=run.firmware.state.name, engine="firmware")
         print_summary(summ, a.json)
         return 0
     if a.engine != "auto":
@@ -207,7 +208,7 @@ def cmd_sim(a) -> int:
         factory = lambda: open_bus(a)  # noqa: E731
     run = run_embedded(rig, rig.run.duration_s, log_path=out / "can.log", progress=None if a.json else progress_bar(),
                        bus_factory=factory, injections=injections)
-    summ = summary(run.trajectory, run.loop, rig.run.rate_hz, frame_counts(run.ports))
+    summ = summary(run, rig.run.rate_hz, frame_counts(run.ports))
     from hal.drivers import profile_class
 
     load = bus_load(run.ports["firmware"].codec, getattr(a, "bitrate", None) or rig.bus.bitrate,

@@ -106,7 +106,8 @@ def _check_positive(where: str, obj, names) -> None:
 
 
 FIRMWARE_KEYS = {"kp_nm_per_rad", "kv_nms_per_rad", "theta_f_rad", "torque_limit_nm", "theta_min_rad", "theta_max_rad",
-                 "theta_margin_rad", "max_hub_velocity_rad_s", "accumulation", "max_input_age_s", "overrun_fault_count", "channels"}
+                 "theta_margin_rad", "max_hub_velocity_rad_s", "accumulation", "max_input_age_s", "overrun_fault_count", "channels",
+                 "zero_window_s", "zero_max_velocity_rad_s", "drift_window_s"}
 
 
 def _firmware(data: dict, rate_hz: float, where: str, limit_required: bool = False) -> FirmwareConfig:
@@ -128,7 +129,10 @@ def _firmware(data: dict, rate_hz: float, where: str, limit_required: bool = Fal
         return FirmwareConfig(rate_hz=rate_hz, gains=gains, limits=limits, theta_f_rad=data.get("theta_f_rad", d.theta_f_rad),
                               accumulation=data.get("accumulation", d.accumulation),
                               max_input_age_s=data.get("max_input_age_s", d.max_input_age_s),
-                              overrun_fault_count=data.get("overrun_fault_count", d.overrun_fault_count))
+                              overrun_fault_count=data.get("overrun_fault_count", d.overrun_fault_count),
+                              zero_window_s=data.get("zero_window_s", d.zero_window_s),
+                              zero_max_velocity_rad_s=data.get("zero_max_velocity_rad_s", d.zero_max_velocity_rad_s),
+                              drift_window_s=data.get("drift_window_s", d.drift_window_s))
     except (ConfigError, TypeError) as e:
         raise RigFileError(f"{where}: {e}") from None
 

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Callable
 
 import can
+import numpy as np
 
 from firmware_model import Firmware, Loop, SimulatedClock
 from hal.bus import Port, open_logger
@@ -19,7 +20,7 @@ from hal.drivers import profile_class
 from hal.firmware_io import FirmwareBus
 from hal.lockstep_bus import LockstepBus
 from sim_plant import build_model
-from sim_plant.direct import firmware_integrals
+from sim_plant.direct import firmware_integrals, regulation_start
 from sim_plant.rig import CanRig
 from sim_plant.trajectory import Trajectory, metrics
 
@@ -93,12 +94,23 @@ class SendOnlyPort:
 
 @dataclass
 class EmbeddedRun:
-    trajectory: Trajectory
+    trajectory: Trajectory  # the regulation, from its first tick (t = 0 there)
     firmware: Firmware
     loop: Loop
     rig: CanRig
     ports: dict[str, Port | SendOnlyPort]
     wall_s: float
+    start: int = 0  # the tick regulation started on (after the zeroing window)
+
+    @property
+    def records(self):
+        """The firmware's records of the regulation, aligned with the trajectory."""
+        return self.firmware.records[self.start:]
+
+    @property
+    def start_s(self) -> float | None:
+        """Bus time of the first regulation tick (None: the firmware never ran)."""
+        return self.firmware.running_since
 
 
 def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, progress: Callable[[float], None] | None = None,
@@ -107,7 +119,11 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
 
     Each tick: the clock advances the rig to t_k (it takes the torque sent at t_{k-1}, steps the
     exact ZOH plant and publishes the sensor frames of t_k), then the firmware reads those frames,
-    computes and sends its torque.  Every frame is logged once, by its sender, at simulated time."""
+    computes and sends its torque.  Every frame is logged once, by its sender, at simulated time.
+
+    t = 0 is the boot and the arm; the firmware zeroes its channels (zero_window_s), then regulates
+    for duration_s.  Injected faults are timed from the start of regulation, as `flexrig rig
+    --fault` is from the drive's enabling; the log, the records and the telemetry keep bus time."""
     codec_fw, codec_rig, codec_op = rig.codec(), rig.codec(), rig.codec()  # each node keeps its own counters
     channel = f"flexrig-{uuid.uuid4().hex[:8]}"
     factory = bus_factory or (lambda: LockstepBus(channel=channel))
@@ -122,9 +138,13 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
         canrig = make_rig(ports["rig"], rig, injections)
         fw, hw = make_firmware(ports["firmware"], rig)
         estops = sorted(i.start_s for i in injections if i.kind == "estop")
+        canrig.injections = ()  # armed at the start of regulation
 
         def advance(t: float) -> None:
-            while estops and t + 1e-12 >= estops[0]:  # the operator's E-stop, as `flexrig ctl estop`
+            t_run = fw.running_since
+            if t_run is not None and injections and not canrig.injections:
+                canrig.injections = tuple(replace(i, start_s=i.start_s + t_run) for i in injections)
+            while t_run is not None and estops and t + 1e-12 >= estops[0] + t_run:  # the operator's E-stop, as `flexrig ctl estop`
                 estops.pop(0)
                 ports["operator"].send("EStop", {"EStopActive": 1}, t, repeat=3)
             canrig.advance_to(t)
@@ -133,10 +153,13 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
         fw.boot()
         ports["operator"].send("OperatorCommand", {"Request": 1, "Setpoint": 0.0}, 0.0)  # ARM, as `flexrig ctl arm` would
         ticks = int(round(duration_s * rig.run.rate_hz))
+        # regulation normally starts after the zeroing window; a driver may take up to its ready timeout
+        cap = rig.firmware.zero_ticks + ticks + int(round(rig.firmware.driver_ready_timeout_s * rig.run.rate_hz))
+        regulated = lambda: regulation_ticks(fw, loop) >= ticks  # noqa: E731
         t0 = time.perf_counter()
-        report = (lambda n: progress(n / ticks)) if progress else None
-        loop.run(ticks=ticks, progress=report)
-        loop.clock.sleep_until(ticks * loop.period)  # the plant takes the last command
+        report = (lambda n: progress(min(1.0, regulation_ticks(fw, loop) / ticks))) if progress else None
+        loop.run(ticks=cap, until=regulated, progress=report)
+        loop.clock.sleep_until(loop.deadline(loop.stats.ticks))  # the plant takes the last command
         wall = time.perf_counter() - t0
     finally:
         for p in ports.values():
@@ -145,12 +168,18 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
             b.shutdown()
         if logger is not None:
             logger.stop()
+    start = regulation_start(fw, loop.period)
     t, X, tau = canrig.trajectory_arrays()
-    I = firmware_integrals(fw, len(t))
-    n = min(len(t), len(I))
+    I = firmware_integrals(fw, len(t) - start, start)
+    n = min(len(t) - start, len(I))
     g = fw.gains
-    tr = Trajectory(canrig.model, t[:n], X[:n], tau[:n], I[:n], g.kp_nm_per_rad, g.kf, fw.theta_f)
-    return EmbeddedRun(tr, fw, loop, canrig, ports, wall)
+    tr = Trajectory(canrig.model, np.arange(n) * loop.period, X[start:start + n], tau[start:start + n], I[:n], g.kp_nm_per_rad, g.kf, fw.theta_f)
+    return EmbeddedRun(tr, fw, loop, canrig, ports, wall, start)
+
+
+def regulation_ticks(fw: Firmware, loop: Loop) -> int:
+    """Ticks run since regulation started (0 before)."""
+    return 0 if fw.running_since is None else loop.stats.ticks - regulation_start(fw, loop.period)
 
 
 def frame_counts(ports: dict) -> dict:
@@ -166,9 +195,11 @@ def frame_counts(ports: dict) -> dict:
 
 
 def fault_timeline(fw: Firmware) -> list[dict]:
-    """When each fault flag was first raised and, if it went away, when it cleared."""
+    """When each fault flag was first raised and, if it went away, when it cleared: seconds from
+    the start of regulation, as the injections are timed (negative: during the zeroing)."""
     from firmware_model import Fault
 
+    t0 = fw.running_since or 0.0
     out = []
     for name, flag in Fault.__members__.items():
         if not flag:
@@ -177,13 +208,16 @@ def fault_timeline(fw: Firmware) -> list[dict]:
         if not on:
             continue
         after = [r.t_s for r in fw.records if r.t_s > on[-1]]
-        out.append({"flag": name, "at_s": round(on[0], 6), "cleared_s": round(on[-1] + (after[0] - on[-1]), 6) if after else None})
+        out.append({"flag": name, "at_s": round(on[0] - t0, 6), "cleared_s": round(after[0] - t0, 6) if after else None})
     return sorted(out, key=lambda d: d["at_s"])
 
 
-def summary(tr: Trajectory, loop: Loop, rate_hz: float, extra: dict) -> dict:
-    s = metrics(tr)
-    s.update(ticks=loop.stats.ticks, rate_hz=rate_hz, overruns=loop.stats.overruns)
+def summary(run: "EmbeddedRun", rate_hz: float, extra: dict) -> dict:
+    """The regulation's metrics (durations from its first tick) and the run's facts."""
+    s = metrics(run.trajectory)
+    fw = run.firmware
+    s.update(ticks=len(run.trajectory.t) - 1, rate_hz=rate_hz, overruns=run.loop.stats.overruns,
+             regulation_start_s=fw.running_since, zero_state=fw.zeroing.state.name, zero_offsets=list(fw.zeroing.offsets))
     s.update(extra)
     return s
 

@@ -13,7 +13,7 @@ from .bus import Port, Schedule
 from .drivers import DriverProfile, DriverSetup, FlexrigDriver
 from .ports import ChannelSource, SensorPort
 
-STATUS_MESSAGES = ["FwStatus", "FwTelemetry", "FwAccum"]
+STATUS_MESSAGES = ["FwStatus", "FwTelemetry", "FwAccum", "FwZero"]
 
 
 class FirmwareBus:
@@ -111,5 +111,8 @@ def status_values(name: str, st: Status) -> dict[str, float]:
                 "ActiveChannels": st.active_channels, "OverrunCount": min(st.overruns, 255), "HubAngleFw": st.theta_rad}
     if name == "FwTelemetry":
         return {"TorqueFw": st.tau_nm, "LyapunovCtrl": st.v_ctrl, "DtMargin": st.dt_margin}
+    if name == "FwZero":
+        off = list(st.zero_offsets[:3]) + [math.nan] * (3 - min(3, len(st.zero_offsets)))
+        return {"ZeroState": int(st.zero_state), **{f"ZeroOffset{i}": o for i, o in enumerate(off)}}
     acc = list(st.integrals[:3]) + [math.nan] * (3 - min(3, len(st.integrals)))  # a channel not fitted: not available
     return {f"Accum{i}": a for i, a in enumerate(acc)}

@@ -122,10 +122,16 @@ class DirectRig:
 
 @dataclass
 class DirectRun:
-    trajectory: Trajectory
+    trajectory: Trajectory  # the regulation, from its first tick
     firmware: Firmware
     loop: Loop
     rig: DirectRig
+    start: int = 0  # the tick regulation started on (after the zeroing window)
+
+    @property
+    def records(self):
+        """The firmware's records of the regulation, aligned with the trajectory."""
+        return self.firmware.records[self.start:]
 
 
 def channel_outputs(model: PlantModel, config: FirmwareConfig) -> list[OutputMap]:
@@ -135,29 +141,40 @@ def channel_outputs(model: PlantModel, config: FirmwareConfig) -> list[OutputMap
 def run_direct(model: PlantModel, config: FirmwareConfig, duration_s: float, sensor: SensorModel | None = None,
                x0: np.ndarray | None = None, progress: Callable[[int], None] | None = None,
                actuator: ActuatorModel | None = None, plant: ZohPlant | None = None) -> DirectRun:
-    """Boot, arm and run the firmware against the ZOH plant for duration_s of simulated time."""
+    """Boot, arm and run the firmware against the ZOH plant: its zeroing window (zero_window_s,
+    the plant at rest unless x0 says otherwise), then duration_s of regulation.  The trajectory
+    and `records` are the regulation's, from its first tick (t = 0 of the trajectory)."""
     fw = Firmware(config)
     fw.boot()
     fw.arm()
     rig = DirectRig(plant or ZohPlant(model, x0), channel_outputs(model, config), sensor, actuator)
     loop = Loop(fw, rig, SimulatedClock(), config.rate_hz)
     ticks = int(round(duration_s * config.rate_hz))
-    loop.run(ticks=ticks, progress=progress)
-    return DirectRun(direct_trajectory(rig, fw, loop.period), fw, loop, rig)
+    loop.run(ticks=config.zero_ticks + ticks, progress=progress)
+    start = regulation_start(fw, loop.period)
+    return DirectRun(direct_trajectory(rig, fw, loop.period, start), fw, loop, rig, start)
 
 
-def direct_trajectory(rig: DirectRig, fw: Firmware, period: float) -> Trajectory:
-    """The true-state trajectory at the tick instants, plus the final state one period later."""
-    t = np.array(rig.t + [rig.t[-1] + period])
-    X = np.array(rig.X + [rig.plant.x.copy()])
-    tau = np.array(rig.tau + [rig.tau[-1]])
+def regulation_start(fw: Firmware, period: float) -> int:
+    """The index of the first RUNNING tick since the arm (0 if the firmware never ran)."""
+    return 0 if fw.running_since is None else int(round(fw.running_since / period))
+
+
+def direct_trajectory(rig: DirectRig, fw: Firmware, period: float, start: int = 0) -> Trajectory:
+    """The true-state trajectory at the tick instants from tick `start` on (t = 0 there), plus the
+    final state one period later."""
+    n = len(rig.t) - start
+    t = np.arange(n + 1) * period
+    X = np.array(rig.X[start:] + [rig.plant.x.copy()])
+    tau = np.array(rig.tau[start:] + [rig.tau[-1]])
     g = fw.gains
-    return Trajectory(rig.plant.model, t, X, tau, firmware_integrals(fw, len(t)), g.kp_nm_per_rad, g.kf, fw.theta_f)
+    return Trajectory(rig.plant.model, t, X, tau, firmware_integrals(fw, len(t), start), g.kp_nm_per_rad, g.kf, fw.theta_f)
 
 
-def firmware_integrals(fw: Firmware, n_points: int) -> np.ndarray:
-    """The accumulators the firmware used at each tick, the last repeated for the final state
-    (the trajectories carry one point more than there are ticks)."""
-    I = np.array([r.integrals for r in fw.records]).reshape(len(fw.records), len(fw.gains.channels))
+def firmware_integrals(fw: Firmware, n_points: int, start: int = 0) -> np.ndarray:
+    """The accumulators the firmware used at each tick from `start`, the last repeated for the
+    final state (the trajectories carry one point more than there are ticks)."""
+    rec = fw.records[start:]
+    I = np.array([r.integrals for r in rec]).reshape(len(rec), len(fw.gains.channels))
     I = np.vstack([I, I[-1:]]) if len(I) else np.zeros((0, len(fw.gains.channels)))
     return I[:n_points]

@@ -1,7 +1,9 @@
 """The direct run compiled (optional extra `fast`): the firmware's healthy tick and the exact ZOH
 step in one numba loop, for long studies.  The Python firmware object stays the reference.
 
-Scope: ideal sensors (no sensor or actuator model), a torque limit set.  In that scope the
+Scope: ideal sensors (no sensor or actuator model), a torque limit set, and a plant at rest while
+the firmware zeroes (or zeroing off): the zeroing of ideal sensors at rest finds offsets of exactly
+0, so regulation starts from the same state with nothing to subtract.  In that scope the
 firmware, once armed, runs every tick as RUNNING with all channels in service, and the tick is
 the control law of firmware_model.law with every channel active; nothing else can happen unless
 an input or the torque leaves the healthy path (a non-finite value, or |f| beyond a channel's
@@ -91,14 +93,15 @@ def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, increment, x0, tick
 kernel = numba.njit(cache=True)(_kernel) if numba is not None else None
 
 
-def in_scope(config: FirmwareConfig) -> bool:
-    return kernel is not None and config.limits.torque_limit_nm is not None
+def in_scope(config: FirmwareConfig, x0: np.ndarray | None = None) -> bool:
+    at_rest = x0 is None or not np.any(x0)
+    return kernel is not None and config.limits.torque_limit_nm is not None and (at_rest or config.zero_ticks == 0)
 
 
 def run_direct_compiled(model: PlantModel, config: FirmwareConfig, duration_s: float, x0: np.ndarray | None = None) -> Trajectory | None:
     """The trajectory run_direct would give, or None when the compiled path does not apply (out of
     scope, numba missing, or a tick left the healthy path): then use run_direct."""
-    if not in_scope(config):
+    if not in_scope(config, x0):
         return None
     dt = config.period_s
     ticks = int(round(duration_s * config.rate_hz))
@@ -124,6 +127,5 @@ def run_direct_compiled(model: PlantModel, config: FirmwareConfig, duration_s: f
         return None
     tau[ticks] = tau[ticks - 1]
     I[ticks] = I[ticks - 1]
-    t = np.arange(ticks + 1) * dt
-    t[ticks] = t[ticks - 1] + dt  # as direct_trajectory: the last tick's time plus one period
+    t = np.arange(ticks + 1) * dt  # (as direct_trajectory)
     return Trajectory(model, t, X, tau, I, g.kp_nm_per_rad, g.kf, config.theta_f_rad)

@@ -14,7 +14,7 @@ def discrete_identity(run: DirectRun) -> tuple[np.ndarray, np.ndarray]:
     floating-point accuracy on the undamped ZOH plant; damping makes the left side smaller."""
     tr, fw = run.trajectory, run.firmware
     g = fw.gains
-    rec = fw.records
+    rec = run.records
     n = len(rec) - 1
     V = tr.lyapunov[: n + 1]
     f = np.array([r.f for r in rec[:n]]).reshape(n, len(g.kf))
@@ -38,7 +38,7 @@ def sampled_rise_bound(run: DirectRun) -> tuple[np.ndarray, np.ndarray]:
     the velocity reverses within a tick); outside it (m < 0) the bound is void."""
     tr, fw = run.trajectory, run.firmware
     g = fw.gains
-    rec = fw.records
+    rec = run.records
     n = len(rec) - 1
     dt = fw.config.period_s
     dV, _ = discrete_identity(run)

@@ -43,18 +43,25 @@ class DriverConfig:
 
 @dataclass(frozen=True)
 class GaugeConfig:
+    """A strain gauge on its bridge amplifier.  Like a real one it is not zero at rest: an
+    installation offset (tens to hundreds of microstrain) and a slow thermal drift."""
+
     location_m: float = 0.0
     neutral_axis_m: float = 0.001
     adc_step_ustrain: float = 0.1
     noise_ustrain: float = 0.0
-    bias_ustrain: float = 0.0
+    bias_ustrain: float = 100.0  # the bridge's installation offset
+    drift_ustrain_per_s: float = 0.01  # warm-up drift of bridge and amplifier (36 microstrain an hour)
     latency_samples: int = 0
 
 
 @dataclass(frozen=True)
 class AccelConfig:
+    """A MEMS accelerometer at the tip: zero-g offset (bias) and range as a real part has."""
+
     range_m_s2: float = 50.0
     noise_m_s2: float = 0.0
+    bias_m_s2: float = 0.2  # zero-g offset
     latency_samples: int = 0
 
 
@@ -266,7 +273,7 @@ class CanRig:
         vals = []
         x, tau = self.plant.x, self.plant.tau
         for g, m in zip(self.gauges, self.gauge_maps):
-            eps = g.neutral_axis_m * m(x, tau) * 1e6 + g.bias_ustrain
+            eps = g.neutral_axis_m * m(x, tau) * 1e6 + g.bias_ustrain + g.drift_ustrain_per_s * self.t
             sigma = g.noise_ustrain + (NOISE_BURST_USTRAIN if self._on("noise-burst") else 0.0)
             if sigma:
                 eps += self.rng.normal(0.0, sigma)
@@ -279,7 +286,7 @@ class CanRig:
 
     def _accel(self) -> dict[str, float]:
         c = self.accel_cfg
-        a = self.accel_map(self.plant.x, self.plant.tau)
+        a = self.accel_map(self.plant.x, self.plant.tau) + c.bias_m_s2
         if c.noise_m_s2:
             a += self.rng.normal(0.0, c.noise_m_s2)
         over = abs(a) > c.range_m_s2

@@ -53,13 +53,15 @@ def test_sim_writes_summary_log_telemetry_and_plots(tmp_path, capsys):
         assert k in summ
     assert summ["ticks"] == 2000 and summ["frames_dropped"] == 0 and 0 < summ["bus_load_pct"] <= 50
     rows = list(csv.reader(open(tmp_path / "telemetry.csv")))
-    assert rows[0][:4] == ["t_s", "state", "faults", "theta_rad"] and len(rows) == 2001
+    zeroing = summ["regulation_start_s"] * summ["rate_hz"]  # the tare's ticks come first, in bus time
+    assert rows[0][:4] == ["t_s", "state", "faults", "theta_rad"] and len(rows) == 1 + round(zeroing) + 2000
+    assert float(rows[1 + round(zeroing)][0]) == pytest.approx(summ["regulation_start_s"]) and rows[1 + round(zeroing)][1] == "3"
     assert (tmp_path / "run.png").read_bytes()[:4] == b"\x89PNG"
     log = tmp_path / "can.log"
     frames = list(can.LogReader(str(log)))
     assert len(frames) == summ["frames_sent"]
     ts = [f.timestamp for f in frames]
-    assert ts == sorted(ts) and ts[-1] == pytest.approx(2.0, abs=2e-3)  # simulated time stamps
+    assert ts == sorted(ts) and ts[-1] == pytest.approx(summ["regulation_start_s"] + 2.0, abs=2e-3)  # simulated bus time
 
 
 def test_cantools_decode_and_can_player_read_the_log(tmp_path):

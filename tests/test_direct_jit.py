@@ -46,7 +46,10 @@ def test_compiled_matches_firmware_object(cfg):
 def test_compiled_matches_from_a_deformed_start():
     x0 = np.zeros(2 * MODEL.n_dof)
     x0[1], x0[MODEL.n_dof + 2] = 0.01, -0.5
-    same(BASE, 1.0, x0=x0)
+    no_zeroing = replace(BASE, zero_window_s=0.0)  # a vibrating beam cannot be zeroed: a study of the law alone
+    same(no_zeroing, 1.0, x0=x0)
+    assert run_direct_compiled(MODEL, BASE, 1.0, x0=x0) is None  # with zeroing it declines: the firmware refuses the tare
+    assert run_direct(MODEL, BASE, 1.0, x0=x0).firmware.zeroing.state.name.startswith("REFUSED")
 
 
 def test_declines_when_a_channel_would_go_out_of_service():

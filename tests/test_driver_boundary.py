@@ -103,7 +103,7 @@ def test_a_third_profile_plugs_in_without_touching_the_firmware(tmp_path, monkey
         inp = hw.read(3e-3, 1e-3)
         assert math.isclose(inp.theta_rad, 0.1, abs_tol=2 * math.pi / COUNTS_PER_TURN / 4)
         assert fw.arm() is CommandResult.ACCEPTED
-        states = [tick(k).state for k in range(3, 10)]
+        states = [tick(k).state for k in range(3, 10 + fw.config.zero_ticks)]  # the tare, then RUNNING
         assert State.RUNNING in states and fw.state is State.RUNNING
         # theta 0.1 < theta_f 0.5: positive hub torque, negative at the motor (direction -1)
         assert torque[-1] < 0

@@ -25,10 +25,20 @@ LIMIT = RIG.firmware.limits.torque_limit_nm
 
 
 def run(tmp_path, *faults, rig=RIG, duration=4.0):
+    """The run and its logged frames, stamped from the start of regulation (as the injections are;
+    the log itself keeps bus time, from the boot and the arm before the zeroing window)."""
     log = tmp_path / "can.log"
     r = run_embedded(rig, duration, log_path=log, injections=tuple(parse_injection(f) for f in faults))
     frames = list(can.LogReader(str(log)))
+    for f in frames:
+        f.timestamp -= r.start_s
     return r, frames
+
+
+def applied(r):
+    """(t from the start of regulation, torque the rig applied)."""
+    t, _, tau = r.rig.trajectory_arrays()
+    return t - r.start_s, tau
 
 
 def decoded(frames, name):
@@ -37,7 +47,7 @@ def decoded(frames, name):
 
 
 def torque_safe(r):
-    tau = np.array([rec.tau_nm for rec in r.firmware.records])
+    tau = np.array([rec.tau_nm for rec in r.records])
     assert np.all(np.isfinite(tau)) and np.max(np.abs(tau)) <= LIMIT
     return tau
 
@@ -49,7 +59,7 @@ def flags_on_bus(frames, t0, t1):
 @pytest.fixture(scope="module")
 def clean():
     r = run_embedded(RIG, 10.0)
-    return r, np.array([rec.tau_nm for rec in r.firmware.records])
+    return r, np.array([rec.tau_nm for rec in r.records])
 
 
 def max_step(tau, k0=2):
@@ -103,7 +113,7 @@ def test_command_loss_trips_the_drivers_watchdog_which_removes_torque(tmp_path):
     r, frames = run(tmp_path, "command-loss@1", duration=2.0)
     torque_safe(r)
     trip = 1.0 + RIG.driver.watchdog_s
-    t, _, tau_applied = r.rig.trajectory_arrays()
+    t, tau_applied = applied(r)
     assert np.all(tau_applied[t > trip + 2e-3] == 0.0)  # the driver itself removed the torque
     status = [v["DriverStatus"] for ts, v in decoded(frames, "MotorFeedback") if ts > trip + 2e-3]
     assert status and all(s == DRIVER_STATUS["WATCHDOG_TRIPPED"] for s in status)
@@ -113,9 +123,9 @@ def test_command_loss_trips_the_drivers_watchdog_which_removes_torque(tmp_path):
 def test_estop_takes_torque_off_at_once_and_latches(tmp_path):
     r, frames = run(tmp_path, "estop@1", duration=2.0)
     assert r.firmware.state is State.ESTOP and Fault.ESTOP in r.firmware.faults
-    recs = [rec for rec in r.firmware.records if rec.t_s >= 1.0]
+    recs = [rec for rec in r.firmware.records if rec.t_s - r.start_s >= 1.0]
     assert recs[0].tau_nm == 0.0 and recs[0].state == State.ESTOP  # the very tick the E-stop arrived
-    t, _, tau_applied = r.rig.trajectory_arrays()
+    t, tau_applied = applied(r)
     assert np.all(tau_applied[t >= 1.0] == 0.0)
     assert r.firmware.handle(__import__("firmware_model").Request("arm")).name == "REJECTED_STATE"
     assert r.firmware.reset().name == "ACCEPTED" and r.firmware.state is State.IDLE
@@ -176,7 +186,7 @@ def test_bus_errors_are_retried_then_fault_never_raise():
     bus = FailingBus(f"fail-{time.monotonic_ns()}")
     codec = Codec()
     port = Port(bus, codec, codec.messages_for("FIRMWARE"))
-    fw, hw = make_firmware(port, RIG)
+    fw, hw = make_firmware(port, replace(RIG, firmware=replace(RIG.firmware, zero_window_s=0.0)))  # RUNNING on the first tick
     fw.boot()
     fw.arm()
     from firmware_model import Inputs

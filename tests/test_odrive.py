@@ -121,7 +121,7 @@ def test_regulation_through_the_odrive_matches_the_flexrig_profile(flexrig_run, 
     r = run_embedded(rig, 4.0)
     assert r.firmware.state is State.RUNNING and r.firmware.faults == Fault.NONE
     a, b = start_index(flexrig_run), start_index(r)
-    assert 0 < b <= 12  # closed loop is seen in the first Heartbeat (10 ms cycle) after the request
+    assert b == a == FLEX.firmware.zero_ticks  # closed loop (seen in the first Heartbeat after the request) during the zeroing
     n = min(len(flexrig_run.firmware.records) - a, len(r.firmware.records) - b)
     th_f = np.array([rec.theta_rad for rec in flexrig_run.firmware.records[a:a + n]])
     th_o = np.array([rec.theta_rad for rec in r.firmware.records[b:b + n]])
@@ -255,7 +255,7 @@ GOOD = Inputs(0.1, 0.0, 0.0, (0.0,), (0.0,))
 
 
 def idle_after(inp):
-    fw = Firmware(FirmwareConfig())
+    fw = Firmware(FirmwareConfig(zero_window_s=0.0))  # (the tare before RUNNING: test_zeroing.py)
     fw.update(0.0, 1e-3, inp)
     return fw
 
@@ -332,7 +332,7 @@ def test_a_driver_error_refuses_arming_until_the_operators_reset_clears_it():
         ticks(5, 15)  # the reset goes out as Clear_Errors; the next Heartbeat shows no error
         assert canrig.driver.axis_error == 0 and fw.last_result is CommandResult.ACCEPTED
         assert fw.arm() is CommandResult.ACCEPTED
-        ticks(20, 30)
+        ticks(20, 30 + fw.config.zero_ticks)
         assert fw.state is State.RUNNING and canrig.driver.axis_state == AXIS_CLOSED_LOOP
     finally:
         for b in buses:

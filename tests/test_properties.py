@@ -107,7 +107,7 @@ def test_4_inside_the_sampled_data_condition_V_rises_at_most_O_dt3(data):
     g = data.draw(gains(model.params.length_m))
     cfg = firmware_config(g, data.draw(setpoints), data.draw(rates))
     run = run_direct(model, cfg, 0.5, sensor=noisy_sensor(data.draw(strain_noise()), len(g.channels)))
-    margins = np.array([r.dt_margin for r in run.firmware.records])
+    margins = np.array([r.dt_margin for r in run.records])
     assume(run.firmware.state is State.RUNNING and np.all(margins > 0.05))
     dV, bound = sampled_rise_bound(run)
     V = run.trajectory.lyapunov
@@ -120,7 +120,7 @@ def test_4_far_outside_the_condition_V_grows():
     the hub turns faster than it plausibly can and the firmware takes the torque off."""
     g = Gains(14.58, 5.83, (Channel("strain", 0.0, 2e6),))
     run = run_direct(build_model(PAPER, "amm", 4), firmware_config(g, 0.5, 1000.0, max_velocity=10.0), 2.0)
-    margins = np.array([r.dt_margin for r in run.firmware.records])
+    margins = np.array([r.dt_margin for r in run.records])
     V = run.trajectory.lyapunov
     assert run.firmware.state is State.FAULT and run.firmware.faults == Fault.ENCODER_INVALID
     assert "max_hub_velocity_rad_s" in run.firmware.fault_reasons[Fault.ENCODER_INVALID]

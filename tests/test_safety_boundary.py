@@ -53,7 +53,7 @@ class Bench:
     def running(self):
         self.tick()
         assert self.fw.arm() is CommandResult.ACCEPTED
-        for _ in range(20):
+        for _ in range(self.fw.config.zero_ticks + 20):  # the tare, then RUNNING
             self.tick(strain=5.0)
         assert self.fw.state is State.RUNNING
         return self

@@ -1,5 +1,7 @@
 """The firmware at its rate against the exact ZOH plant: the discrete energy identity, agreement
 with the continuous loop, and every feedback kind of Lemma 1."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -11,6 +13,9 @@ from sim_plant.invariants import discrete_identity
 from sim_plant.trajectory import max_increase
 
 MODEL = build_model(BeamParams(), "amm", 4)
+# The identity holds for any f, zeroed or not; with 50 microstrain of noise (the spread limit of a
+# still arm) the tare would refuse, so the noisy cases study the law without it.
+NO_TARE = FirmwareConfig(zero_window_s=0.0)
 
 
 def noisy_quantized_strain(seed, sigma=0.05, step=0.01):
@@ -30,16 +35,16 @@ def identity_residual(run):
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_exact_discrete_energy_identity_under_strain_noise_and_quantization(seed):
-    run = run_direct(MODEL, FirmwareConfig(), 3.0, sensor=noisy_quantized_strain(seed))
+    run = run_direct(MODEL, NO_TARE, 3.0, sensor=noisy_quantized_strain(seed))
     res, V = identity_residual(run)
     assert np.max(np.abs(res)) < 1e-12 * V[0]
-    assert np.all(np.array([r.dt_margin for r in run.firmware.records]) > 0)
+    assert np.all(np.array([r.dt_margin for r in run.records]) > 0)
 
 
 def test_identity_holds_with_saturation_term_when_the_torque_limit_bites():
-    cfg = FirmwareConfig(limits=__import__("firmware_model").Limits(torque_limit_nm=2.0))
+    cfg = replace(NO_TARE, limits=__import__("firmware_model").Limits(torque_limit_nm=2.0))
     run = run_direct(MODEL, cfg, 2.0, sensor=noisy_quantized_strain(3))
-    assert any(r.tau_raw_nm != r.tau_nm for r in run.firmware.records)
+    assert any(r.tau_raw_nm != r.tau_nm for r in run.records)
     res, V = identity_residual(run)
     assert np.max(np.abs(res)) < 1e-12 * V[0]
 
@@ -79,4 +84,4 @@ def test_every_feedback_kind_regulates_with_V_non_increasing(kind, x, kf):
     tr = run.trajectory
     assert max_increase(tr.lyapunov) < 1e-9
     assert abs(tr.theta[-1] - 0.5) < 0.01
-    assert any(abs(r.integrals[0]) > 0 for r in run.firmware.records)  # the channel really acted
+    assert any(abs(r.integrals[0]) > 0 for r in run.records)  # the channel really acted

@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 
 from firmware_model import Channel, CommandResult, Fault, Firmware, FirmwareConfig, Gains, Inputs, State
 
-CFG = FirmwareConfig()
+CFG = FirmwareConfig(zero_window_s=0.0)  # the transitions alone; the tare before RUNNING is tested in test_zeroing.py
 GOOD = Inputs(0.1, 0.2, 0.0, (0.05,), (0.0,))
 STALE = Inputs(0.1, 0.2, 1.0, (0.05,), (0.0,))
 
