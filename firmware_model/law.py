@@ -31,6 +31,39 @@ from typing import NamedTuple
 from .config import Gains
 
 
+# ---- the law's arithmetic, defined once ---------------------------------------------------------
+# Plain scalar functions: the firmware's control_step below uses them, and the compiled kernels
+# (sim_plant/direct_jit.py, sim_plant/sweep_jit.py) compile these very functions with numba, so
+# a change to the law is one edit here (tests/test_kernels.py checks the kernels follow one).
+def increment(integral: float, f_prev: float, step: float) -> float:
+    """I_i[k] = I_i[k-1] + f_i[k-1] step (step: theta[k] - theta[k-1], or thetadot[k-1] dt)."""
+    return integral + f_prev * step
+
+
+def channel_term(kf: float, f: float, integral: float) -> float:
+    """kf_i f_i I_i: channel i's part of the torque (equation (10))."""
+    return kf * f * integral
+
+
+def raw_torque(kp: float, kv: float, e: float, thetadot: float, strain_term: float) -> float:
+    """-kp (theta - theta_f) - kv thetadot - sum_i kf_i f_i I_i, before saturation."""
+    return -kp * e - kv * thetadot - strain_term
+
+
+def saturate(tau_raw: float, limit: float) -> float:
+    return min(max(tau_raw, -limit), limit)
+
+
+def v_ctrl(kp: float, e: float, v_int: float) -> float:
+    """The controller's part of V: kp/2 e^2 + sum_i kf_i/2 I_i^2 (v_int = sum kf_i I_i^2)."""
+    return 0.5 * kp * e * e + 0.5 * v_int
+
+
+def margin(dt: float, kp: float, kv: float, curv: float) -> float:
+    """1 - dt (kp + sum kf_i f_i^2) / (2 kv) (curv = sum kf_i f_i^2): > 0 inside the sampled-data condition."""
+    return 1.0 - dt * (kp + curv) / (2.0 * kv)
+
+
 class LawState(NamedTuple):
     """Accumulators, the previous sample the next increment needs, and each channel's last term
     (what fades out if the channel is taken out of service)."""
@@ -113,9 +146,9 @@ def control_step(
     for i in range(n):
         k, I = kf[i], integrals0[i]
         if active[i]:
-            I = I + prev_f[i] * step if was[i] else 0.0  # back in service: restart from I = 0
+            I = increment(I, prev_f[i], step) if was[i] else 0.0  # back in service: restart from I = 0
             f = fs[i]
-            term = k * f * I
+            term = channel_term(k, f, I)
             curv += k * f * f
             strain_term += term
         else:
@@ -125,10 +158,10 @@ def control_step(
         integrals.append(I)
         terms.append(term)
         f_used.append(f)
-    tau_raw = -kp * e - kv * thetadot - strain_term
+    tau_raw = raw_torque(kp, kv, e, thetadot, strain_term)
     if not math.isfinite(tau_raw):  # e.g. an accumulator driven to overflow: refuse, never output it
         return state, _INVALID
-    tau = min(max(tau_raw, -torque_limit), torque_limit)
-    out = LawOutput(tau_raw, tau, 0.5 * kp * e * e + 0.5 * v_int, 1.0 - dt * (kp + curv) / (2.0 * kv), tau != tau_raw, True)
+    tau = saturate(tau_raw, torque_limit)
+    out = LawOutput(tau_raw, tau, v_ctrl(kp, e, v_int), margin(dt, kp, kv, curv), tau != tau_raw, True)
     new_state = LawState(tuple(integrals), theta, thetadot, tuple(f_used), True, tuple(active), tuple(terms))
     return new_state, out

@@ -307,27 +307,24 @@ def bench_zoh(seconds: float) -> dict:
 
 def bench_sweep(cases: int, seconds: float) -> dict:
     """1000 cases x `seconds` at 1 kHz: the compiled kernel (after a warm-up that compiles it),
-    the numpy-vectorised kernel, and the firmware's own loop one case at a time."""
+    beside the firmware's own loop one case at a time (what runs where numba is missing)."""
     from sim_plant import sweep_jit
 
     batch = [Case(channels=(Channel("strain", 0.0, kf),)) for kf in np.linspace(0, 1000, cases)]
     out = {}
-    if sweep_jit.kernel is not None:
+    vec = None
+    if sweep_jit.numba is not None:
         run_batch(batch[:2], 0.01, kernel="jit")  # compile (or load from numba's cache)
         t0 = time.perf_counter()
         run_batch(batch, seconds, kernel="jit")
-        out["sweep_jit_case_ticks_per_s"] = cases * seconds * 1000 / (time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    run_batch(batch, min(seconds, 1.0), kernel="numpy")
-    out["sweep_numpy_case_ticks_per_s"] = cases * min(seconds, 1.0) * 1000 / (time.perf_counter() - t0)
-    vec = out.get("sweep_jit_case_ticks_per_s", out["sweep_numpy_case_ticks_per_s"])
+        vec = out["sweep_jit_case_ticks_per_s"] = cases * seconds * 1000 / (time.perf_counter() - t0)
     # baseline: the firmware's own loop, one case at a time
     rig = load_rig(None)
     model = build_model(rig.plant, "amm", 4)
     t0 = time.perf_counter()
     run_direct(model, rig.firmware, seconds)
     scalar = seconds * 1000 / (time.perf_counter() - t0)
-    return {"sweep_case_ticks_per_s": vec, "sweep_baseline_case_ticks_per_s": scalar, **out}
+    return {"sweep_case_ticks_per_s": vec if vec is not None else scalar, "sweep_baseline_case_ticks_per_s": scalar, **out}
 
 
 def bench_rss(seconds: float) -> dict:
@@ -372,8 +369,7 @@ def format_table(r: dict) -> str:
          f"firmware object {r['lockstep_rtf_direct_firmware']:.1f}x"),
         ("plant stepping, ZOH vs RK45", f"{r['zoh_speedup_vs_rk45']:.0f}x faster, err {r['zoh_max_err']:.1e} rad", f"RK45 err {r['rk45_max_err']:.1e} rad"),
         ("bus load at 1 Mbit/s", f"{r['bus_load_pct']['1000000']} %", "limit 50 %"),
-        ("sweep", f"{r['sweep_case_ticks_per_s']:.2e} case-ticks/s", f"numpy kernel {r['sweep_numpy_case_ticks_per_s']:.2e}, "
-         f"firmware loop {r['sweep_baseline_case_ticks_per_s']:.2e}"),
+        ("sweep", f"{r['sweep_case_ticks_per_s']:.2e} case-ticks/s", f"firmware loop {r['sweep_baseline_case_ticks_per_s']:.2e}"),
         ("flexrig sim peak RSS", f"{r['sim_peak_rss_mb']:.0f} MB", f"imports alone {r['sim_baseline_rss_mb']:.0f} MB"),
     ]
     w = max(len(a) for a, *_ in rows)

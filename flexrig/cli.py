@@ -235,7 +235,7 @@ def direct_engine(choice: str, rig) -> str:
     has_numba = importlib.util.find_spec("numba") is not None
     if choice == "compiled":
         if not has_numba:
-            raise UsageError("--engine compiled needs numba (pip install 'flexrig[fast]')")
+            raise UsageError("--engine compiled needs numba, which did not import here (pip install numba)")
         return "compiled"
     long_run = rig.run.duration_s * rig.run.rate_hz >= COMPILED_MIN_TICKS
     return "compiled" if long_run and has_numba else "firmware"

@@ -1,4 +1,4 @@
-"""The direct run compiled (optional extra `fast`): the firmware's healthy tick and the exact ZOH
+"""The direct run compiled with numba: the firmware's healthy tick and the exact ZOH
 step in one numba loop, for long studies.  The Python firmware object stays the reference.
 
 Scope: ideal sensors (no sensor or actuator model), a torque limit set, and a plant at rest while
@@ -11,12 +11,13 @@ range_f).  The kernel stops at the first such tick and reports it, and the calle
 on the firmware object, which knows the fault policy; so a compiled run is either the
 firmware's trajectory (tests/test_direct_jit.py checks them equal) or not taken.
 
-The law's arithmetic is written in the same order as law.control_step, without fastmath."""
+The law's arithmetic is not written here: the kernel compiles firmware_model.law's functions, the
+ones law.control_step calls, in the same order, without fastmath."""
 from __future__ import annotations
 
 import numpy as np
 
-from firmware_model import FirmwareConfig
+from firmware_model import FirmwareConfig, law
 
 from .direct import channel_outputs
 from .model import PlantModel
@@ -28,7 +29,7 @@ except ImportError:  # the firmware object serves
     numba = None
 
 
-def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, increment, x0, ticks, X, TAU, INT):
+def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, ticks, X, TAU, INT):
     """X[k] = state at tick k, TAU[k] = torque applied over tick k, INT[k] = accumulators used at
     tick k.  Returns -1 when every tick stayed healthy, else the first tick that did not."""
     n2 = x0.shape[0]
@@ -57,18 +58,18 @@ def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, increment, x0, tick
                 return k
         if k == 0:
             step = 0.0  # the first sample since arming primes the increment
-        elif increment:
+        elif by_increment:
             step = th - th_prev
         else:
             step = thd_prev * dt
         strain_term = 0.0
         for j in range(nch):
-            I[j] = I[j] + fprev[j] * step
-            strain_term += kf[j] * f[j] * I[j]
-        raw = -kp * (th - theta_f) - kv * thd - strain_term
+            I[j] = increment(I[j], fprev[j], step)
+            strain_term += channel_term(kf[j], f[j], I[j])
+        raw = raw_torque(kp, kv, th - theta_f, thd, strain_term)
         if not np.isfinite(raw):
             return k
-        tau = min(max(raw, -lim), lim)
+        tau = saturate(raw, lim)
         for i in range(n2):
             X[k, i] = xa[i]
         TAU[k] = tau
@@ -90,6 +91,9 @@ def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, increment, x0, tick
     return -1
 
 
+if numba is not None:  # the law's one definition, compiled into the kernel
+    increment, channel_term, raw_torque, saturate = (numba.njit(inline="always", cache=True)(f) for f in (
+        law.increment, law.channel_term, law.raw_torque, law.saturate))
 kernel = numba.njit(cache=True)(_kernel) if numba is not None else None
 
 

@@ -1,20 +1,24 @@
-"""The sweep kernels compiled with numba (optional extra `fast`): the same semantics as
-sweep.run_batch's numpy kernel, cases spread over the cores.  numpy's per-call overhead
-(microseconds per operation, tens of operations per tick) caps the vectorised kernel near 5e6
-case-ticks/s; compiled, a case-tick is tens of nanoseconds.
+"""The sweep kernels, compiled with numba: many closed loops of the firmware's law on the exact
+ZOH plant, cases spread over the cores; a case-tick is tens of nanoseconds.
 
-Two loops: `_kernel`, one case per iteration (each case its own plant), and `_kernel_shared`,
-for cases that share one plant, LANES cases at a time (1.6x the first on the same cases here)."""
+The law's arithmetic (firmware_model.law), V's controller part and the metrics (sim_plant.metrics)
+are not written here: these kernels compile their one definitions (tests/test_kernels.py swaps a
+definition and sees the kernels follow).  Two loops: `_kernel`, one case per iteration (each case
+its own plant), and `_kernel_shared`, for cases that share one plant, LANES cases at a time
+(1.6x the first on the same cases here)."""
 from __future__ import annotations
 
 import numpy as np
 
 try:
     import numba
-except ImportError:  # the numpy kernel serves
+except ImportError:  # run_batch then runs the firmware object, case by case
     numba = None
 
-OUT = 7  # theta_settle, tip_settle, tip_overshoot, peak_strain, peak_torque, final_error, v_rise
+from firmware_model import law
+from sim_plant import metrics
+
+OUT = len(metrics.KEYS)
 
 
 def _gauss(s):
@@ -30,8 +34,17 @@ def _gauss(s):
     return s, np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
 
 
-if numba is not None:
-    _gauss = numba.njit(inline="always", cache=True)(_gauss)
+def _inlined(fn):
+    return numba.njit(inline="always", cache=True)(fn) if numba is not None else fn
+
+
+# The law's arithmetic and the metrics: their one definitions (firmware_model.law, sim_plant.metrics),
+# compiled into the kernels.
+increment, channel_term, raw_torque, saturate, v_ctrl = (_inlined(f) for f in (law.increment, law.channel_term, law.raw_torque,
+                                                                               law.saturate, law.v_ctrl))
+start, observe, result = (_inlined(f) for f in (metrics.start, metrics.observe, metrics.result))
+SIZE = metrics.SIZE
+_gauss = _inlined(_gauss)
 
 
 def _kernel(Ad, Bd, C, D, TIP, S0, H, kp, kv, kf, tf, lim, noise, seeds, ticks, dt, out, dead_out):
@@ -46,19 +59,14 @@ def _kernel(Ad, Bd, C, D, TIP, S0, H, kp, kv, kf, tf, lim, noise, seeds, ticks, 
         I = np.zeros(nch)
         f = np.zeros(nch)
         fprev = np.zeros(nch)
+        m = np.empty(SIZE)
+        start(m)
         tau = 0.0
         thprev = 0.0
         dead = False
-        band = 0.02 * abs(tf[c])
-        last_th = -1
-        last_tip = -1
-        max_ratio = -np.inf
-        peak_s = 0.0
-        peak_t = 0.0
-        vmin = np.inf
-        vrise = 0.0
         for k in range(ticks + 1):
             th = x[0]
+            e = th - tf[c]
             if k < ticks:
                 for j in range(nch):
                     acc = D[c, j] * tau
@@ -70,13 +78,14 @@ def _kernel(Ad, Bd, C, D, TIP, S0, H, kp, kv, kf, tf, lim, noise, seeds, ticks, 
                     f[j] = acc
                 if k > 0:
                     for j in range(nch):
-                        I[j] += fprev[j] * (th - thprev)
-                raw = -kp[c] * (th - tf[c]) - kv[c] * x[n]
+                        I[j] = increment(I[j], fprev[j], th - thprev)
+                strain_term = 0.0
                 for j in range(nch):
-                    raw -= kf[c, j] * f[j] * I[j]
+                    strain_term += channel_term(kf[c, j], f[j], I[j])
+                raw = raw_torque(kp[c], kv[c], e, x[n], strain_term)
                 if not np.isfinite(raw):
                     dead = True
-                tau = 0.0 if dead else min(max(raw, -lim[c]), lim[c])
+                tau = 0.0 if dead else saturate(raw, lim[c])
             # observe
             tip = 0.0
             strain = 0.0
@@ -91,19 +100,10 @@ def _kernel(Ad, Bd, C, D, TIP, S0, H, kp, kv, kf, tf, lim, noise, seeds, ticks, 
                     hq += H[c, i, l] * x[l]
                     hv += H[c, n + i, n + l] * x[n + l]
                 E += 0.5 * (x[i] * hq + x[n + i] * hv)
-            if abs(th - tf[c]) > band:
-                last_th = k
-            if abs(tip - tf[c]) > band:
-                last_tip = k
-            if tf[c] != 0.0:
-                max_ratio = max(max_ratio, tip / tf[c])
-            peak_s = max(peak_s, abs(strain))
-            peak_t = max(peak_t, abs(tau))
-            V = E + 0.5 * kp[c] * (th - tf[c]) ** 2
+            v_int = 0.0
             for j in range(nch):
-                V += 0.5 * kf[c, j] * I[j] * I[j]
-            vmin = min(vmin, V)
-            vrise = max(vrise, V - vmin)
+                v_int += kf[c, j] * I[j] * I[j]
+            observe(m, th, tip, strain, tau, E + v_ctrl(kp[c], e, v_int), tf[c])
             if k < ticks:
                 for j in range(nch):
                     fprev[j] = f[j]
@@ -115,13 +115,7 @@ def _kernel(Ad, Bd, C, D, TIP, S0, H, kp, kv, kf, tf, lim, noise, seeds, ticks, 
                     xn[i] = acc
                 for i in range(n2):
                     x[i] = xn[i]
-        out[c, 0] = 0.0 if last_th < 0 else min(last_th + 1, ticks) * dt
-        out[c, 1] = 0.0 if last_tip < 0 else min(last_tip + 1, ticks) * dt
-        out[c, 2] = max(0.0, max_ratio - 1.0) * 100.0 if tf[c] != 0.0 else 0.0
-        out[c, 3] = peak_s
-        out[c, 4] = peak_t
-        out[c, 5] = abs(x[0] - tf[c])
-        out[c, 6] = vrise
+        result(m, dt, tf[c], out[c])
         dead_out[c] = dead
 
 
@@ -152,18 +146,13 @@ def _kernel_shared(Ad, Bd, C, D, TIP, S0, K, M, kp, kv, kf, tf, lim, noise, seed
         tip = np.empty(LANES)
         strain = np.empty(LANES)
         dead = np.zeros(LANES, dtype=np.bool_)
-        last_th = np.full(LANES, -1)
-        last_tip = np.full(LANES, -1)
-        max_ratio = np.full(LANES, -np.inf)
-        peak_s = np.zeros(LANES)
-        peak_t = np.zeros(LANES)
-        vmin = np.full(LANES, np.inf)
-        vrise = np.zeros(LANES)
+        m = np.empty((LANES, SIZE))
         rng = np.empty(LANES, dtype=np.uint64)
         noisy = False
         for b in range(LANES):
             rng[b] = np.uint64(seeds[c0 + b] * 2654435761 + 1)
             noisy = noisy or noise[c0 + b] > 0.0
+            start(m[b])
         for k in range(ticks + 1):
             if k < ticks:
                 for j in range(nch):
@@ -181,15 +170,16 @@ def _kernel_shared(Ad, Bd, C, D, TIP, S0, K, M, kp, kv, kf, tf, lim, noise, seed
                 if k > 0:
                     for j in range(nch):
                         for b in range(LANES):
-                            I[j, b] += fprev[j, b] * (x[0, b] - thprev[b])
+                            I[j, b] = increment(I[j, b], fprev[j, b], x[0, b] - thprev[b])
                 for b in range(LANES):
                     c = c0 + b
-                    raw = -kp[c] * (x[0, b] - tf[c]) - kv[c] * x[n, b]
+                    strain_term = 0.0
                     for j in range(nch):
-                        raw -= kf[j, c] * f[j, b] * I[j, b]
+                        strain_term += channel_term(kf[j, c], f[j, b], I[j, b])
+                    raw = raw_torque(kp[c], kv[c], x[0, b] - tf[c], x[n, b], strain_term)
                     if not np.isfinite(raw):
                         dead[b] = True
-                    tau[b] = 0.0 if dead[b] else min(max(raw, -lim[c]), lim[c])
+                    tau[b] = 0.0 if dead[b] else saturate(raw, lim[c])
             # observe
             for b in range(LANES):
                 tip[b] = 0.0
@@ -213,21 +203,10 @@ def _kernel_shared(Ad, Bd, C, D, TIP, S0, K, M, kp, kv, kf, tf, lim, noise, seed
                     E[b] += 0.5 * (x[i, b] * hq[b] + x[n + i, b] * hv[b])
             for b in range(LANES):
                 c = c0 + b
-                th = x[0, b]
-                band = 0.02 * abs(tf[c])
-                if abs(th - tf[c]) > band:
-                    last_th[b] = k
-                if abs(tip[b] - tf[c]) > band:
-                    last_tip[b] = k
-                if tf[c] != 0.0:
-                    max_ratio[b] = max(max_ratio[b], tip[b] / tf[c])
-                peak_s[b] = max(peak_s[b], abs(strain[b]))
-                peak_t[b] = max(peak_t[b], abs(tau[b]))
-                V = E[b] + 0.5 * kp[c] * (th - tf[c]) ** 2
+                v_int = 0.0
                 for j in range(nch):
-                    V += 0.5 * kf[j, c] * I[j, b] * I[j, b]
-                vmin[b] = min(vmin[b], V)
-                vrise[b] = max(vrise[b], V - vmin[b])
+                    v_int += kf[j, c] * I[j, b] * I[j, b]
+                observe(m[b], x[0, b], tip[b], strain[b], tau[b], E[b] + v_ctrl(kp[c], x[0, b] - tf[c], v_int), tf[c])
             if k < ticks:
                 for j in range(nch):
                     for b in range(LANES):
@@ -246,15 +225,8 @@ def _kernel_shared(Ad, Bd, C, D, TIP, S0, K, M, kp, kv, kf, tf, lim, noise, seed
                     for b in range(LANES):
                         x[i, b] = xn[i, b]
         for b in range(LANES):
-            c = c0 + b
-            out[c, 0] = 0.0 if last_th[b] < 0 else min(last_th[b] + 1, ticks) * dt
-            out[c, 1] = 0.0 if last_tip[b] < 0 else min(last_tip[b] + 1, ticks) * dt
-            out[c, 2] = max(0.0, max_ratio[b] - 1.0) * 100.0 if tf[c] != 0.0 else 0.0
-            out[c, 3] = peak_s[b]
-            out[c, 4] = peak_t[b]
-            out[c, 5] = abs(x[0, b] - tf[c])
-            out[c, 6] = vrise[b]
-            dead_out[c] = dead[b]
+            result(m[b], dt, tf[c0 + b], out[c0 + b])
+            dead_out[c0 + b] = dead[b]
 
 
 # reassociation and contraction only: never 'nnan'/'ninf', the finiteness check must stay real

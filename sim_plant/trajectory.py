@@ -5,6 +5,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware_model.law import v_ctrl
+
+from .metrics import KEYS, OnlineMetrics
 from .model import PlantModel
 
 
@@ -40,50 +43,16 @@ class Trajectory:
     @property
     def lyapunov(self) -> np.ndarray:
         """V of (11) / Remark 7: E_k + E_p + kp/2 (theta - theta_f)^2 + sum kf_i/2 I_i^2."""
-        e = self.theta - self.theta_f
-        v = self.model.energy(self.X) + 0.5 * self.kp * e**2
-        if self.integrals.size:
-            v = v + 0.5 * self.integrals**2 @ np.asarray(self.kf)
-        return v
-
-
-def settle_time(t: np.ndarray, err: np.ndarray, band: float) -> float:
-    """Earliest time after which |err| <= band until the end (the end time if it never settles
-    before the last sample, 0 if always inside)."""
-    outside = np.nonzero(np.abs(err) > band)[0]
-    if outside.size == 0:
-        return float(t[0])
-    last = outside[-1]
-    return float(t[min(last + 1, len(t) - 1)])
-
-
-def max_increase(v: np.ndarray) -> float:
-    """max over t of V(t) - min_{s <= t} V(s): how far V ever climbs above its running minimum."""
-    return float(np.max(v - np.minimum.accumulate(v)))
-
-
-def overshoot_pct(angle: np.ndarray, target: float) -> float:
-    """max(0, max_t angle/target - 1) * 100: how far past the target (in its direction) it went."""
-    if target == 0:
-        return 0.0
-    return float(max(0.0, np.max(angle / target) - 1.0) * 100.0)
+        v_int = self.integrals**2 @ np.asarray(self.kf) if self.integrals.size else 0.0
+        return self.model.energy(self.X) + v_ctrl(self.kp, self.theta - self.theta_f, v_int)
 
 
 def metrics(tr: Trajectory) -> dict[str, float]:
-    tf = tr.theta_f
-    band = 0.02 * abs(tf)
-    tip = tr.tip_angle
-    return {
-        "theta_settle_s": settle_time(tr.t, tr.theta - tf, band),
-        "tip_settle_s": settle_time(tr.t, tip - tf, band),
-        "tip_overshoot_pct": overshoot_pct(tip, tf),
-        "peak_base_strain": float(np.max(np.abs(tr.base_strain))),
-        "peak_torque": float(np.max(np.abs(tr.tau))),
-        "final_theta_error": float(abs(tr.theta[-1] - tf)),
-        "lyapunov_max_increase": max_increase(tr.lyapunov),
-    }
+    """The run's metrics (sim_plant.metrics: their one definition) over the trajectory's samples."""
+    m = OnlineMetrics(tr.theta_f, float(tr.t[1] - tr.t[0]) if len(tr.t) > 1 else 0.0)
+    for th, tip, strain, tau, v in zip(tr.theta.tolist(), tr.tip_angle.tolist(), tr.base_strain.tolist(), tr.tau.tolist(), tr.lyapunov.tolist()):
+        m.observe(th, tip, strain, tau, v)
+    return m.result()
 
 
-METRIC_KEYS = tuple(
-    ["theta_settle_s", "tip_settle_s", "tip_overshoot_pct", "peak_base_strain", "peak_torque", "final_theta_error", "lyapunov_max_increase"]
-)
+METRIC_KEYS = KEYS

@@ -11,7 +11,7 @@ from sim_plant import BeamParams, build_model
 from sim_plant.direct import run_direct
 from sim_plant.direct_jit import numba, run_direct_compiled
 
-pytestmark = pytest.mark.skipif(numba is None, reason="numba (extra 'fast') is not installed")
+pytestmark = pytest.mark.skipif(numba is None, reason="numba (a dependency) did not import on this platform")
 
 MODEL = build_model(BeamParams(), "amm", 4)
 BASE = FirmwareConfig()

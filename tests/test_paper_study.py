@@ -6,7 +6,9 @@ import pytest
 
 from flexrig.cli import main
 from sim_plant.paper import run_case
-from sim_plant.trajectory import METRIC_KEYS, max_increase, settle_time
+from sim_plant.trajectory import METRIC_KEYS
+
+from .oracles import full_history_metrics, max_increase, settle_time
 
 CASES = ["PD1", "PD2", "kf200", "kf500", "kf1000"]
 
@@ -68,3 +70,12 @@ def test_settle_time_and_max_increase_definitions():
     assert settle_time(t, np.array([5, 3, 0.1, 2, 0.1, 0.0]), 0.5) == 4.0
     assert settle_time(t, np.zeros(6), 0.5) == 0.0
     assert max_increase(np.array([3.0, 2.0, 2.5, 1.0, 1.2])) == pytest.approx(0.5)
+
+
+def test_online_metrics_equal_the_full_history_ones_on_the_paper_cases(study):
+    """The project computes its metrics online, sample by sample (sim_plant.metrics); the
+    summaries must keep exactly the values the full-history definitions give."""
+    _, table = study
+    for case in CASES:
+        ref = full_history_metrics(run_case(case))
+        assert table[case] == pytest.approx(ref, rel=1e-12, abs=1e-15), case

@@ -29,7 +29,8 @@ from sim_plant import BeamParams, build_model
 from sim_plant.closed_loop import simulate_continuous
 from sim_plant.direct import run_direct
 from sim_plant.invariants import discrete_identity, sampled_rise_bound
-from sim_plant.trajectory import max_increase
+
+from .oracles import max_increase
 
 from .strategies import (DBC_ENCODER_STEP, budget, firmware_config, gains, noisy_sensor, plants, rates, setpoints,
                          strain_noise)

@@ -10,7 +10,8 @@ from sim_plant import BeamParams, build_model
 from sim_plant.closed_loop import simulate_continuous
 from sim_plant.direct import run_direct
 from sim_plant.invariants import discrete_identity
-from sim_plant.trajectory import max_increase
+
+from .oracles import max_increase
 
 MODEL = build_model(BeamParams(), "amm", 4)
 # The identity holds for any f, zeroed or not; with 50 microstrain of noise (the spread limit of a

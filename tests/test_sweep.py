@@ -1,34 +1,32 @@
-"""flexrig sweep: the vectorised kernel equals the firmware's own loop, case by case; the
+"""flexrig sweep: the compiled kernels equal the firmware's own loop, case by case; the
 command writes its table and plot; chunks run on local processes or a Dask cluster."""
 import csv
 import json
 
 import pytest
 
-from firmware_model import Channel, FirmwareConfig, Gains, Limits
+from firmware_model import Channel
 from flexrig.cli import main
 from flexrig.sweep import build_cases, run_cases
 from sim_plant import BeamParams, build_model
 from sim_plant.direct import run_direct
-from sim_plant.sweep import Case, run_batch
+from sim_plant.sweep import Case, case_config, run_batch
 from sim_plant.trajectory import METRIC_KEYS, metrics
 
 
 def firmware_metrics(c: Case, duration):
-    cfg = FirmwareConfig(rate_hz=c.rate_hz, gains=Gains(c.kp, c.kv, c.channels), limits=Limits(c.torque_limit), theta_f_rad=c.theta_f)
-    return metrics(run_direct(build_model(c.params), cfg, duration).trajectory)
+    return metrics(run_direct(build_model(c.params), case_config(c), duration).trajectory)
 
 
-@pytest.mark.parametrize("kernel", ["numpy", "jit"])
 @pytest.mark.parametrize("heterogeneous", [False, True])
-def test_vectorised_kernel_equals_the_firmware_loop(heterogeneous, kernel):
+def test_compiled_kernels_equal_the_firmware_loop(heterogeneous):
     if heterogeneous:  # different plants and channel kinds: the batched-matrix path
         cases = [Case(params=BeamParams(tip_mass_kg=0.0), channels=(Channel("strain", 0.2, 300.0),), theta_f=-0.3),
                  Case(params=BeamParams(length_m=1.3, damping_ratio=0.02), channels=(Channel("acceleration", 1.3, 1.0),)),
                  Case(params=BeamParams(hub_inertia_kgm2=0.3), kp=30.0, kv=3.0, channels=(Channel("rotation", 1.0, 2000.0),), torque_limit=2.0)]
     else:
         cases = [Case(channels=(Channel("strain", 0.0, kf),)) for kf in (0.0, 200.0, 500.0, 1000.0)]
-    got = run_batch(cases, 3.0, kernel=kernel)
+    got = run_batch(cases, 3.0, kernel="jit")
     for c, m in zip(cases, got):
         ref = firmware_metrics(c, 3.0)
         for k in METRIC_KEYS:
@@ -76,9 +74,9 @@ def test_sweep_on_a_local_dask_cluster_on_loopback():
     assert remote == local
 
 
-def test_both_kernels_agree_with_noise_statistically():
+def test_the_kernel_and_the_firmware_agree_with_noise_statistically():
     cases = [Case(channels=(Channel("strain", 0.0, 500.0),), noise=0.02, seed=s) for s in range(40)]
-    a = [m["tip_overshoot_pct"] for m in run_batch(cases, 2.0, kernel="numpy")]
+    a = [m["tip_overshoot_pct"] for m in run_batch(cases, 2.0, kernel="firmware")]
     b = [m["tip_overshoot_pct"] for m in run_batch(cases, 2.0, kernel="jit")]
     clean = run_batch(cases[:1], 2.0, kernel="jit")[0]["tip_overshoot_pct"]
     assert abs(sum(a) / 40 - sum(b) / 40) < 0.1 * max(1e-3, clean) + 0.05  # different streams, same distribution
