@@ -211,7 +211,7 @@ def cmd_sim(a) -> int:
     from hal.drivers import profile_class
 
     load = bus_load(run.ports["firmware"].codec, getattr(a, "bitrate", None) or rig.bus.bitrate,
-                    exclude=profile_class(rig.driver.profile).replaces)
+                    exclude=profile_class(rig.driver.profile).replaces, cycles=run.loop.hardware.driver.cycle_overrides())
     summ.update(faults={"injected": [i.as_dict() for i in injections], "detected": fault_timeline(run.firmware)})
     summ.update(final_state=run.firmware.state.name, bitrate=getattr(a, "bitrate", None) or rig.bus.bitrate,
                 bus_load_pct=round(load["percent"], 2), wall_s=round(run.wall_s, 3), out_dir=str(out))

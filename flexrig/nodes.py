@@ -231,15 +231,17 @@ def dry_run(rig: Rig, bus: can.BusABC, listen_s: float, log: str | None = None) 
                 d.update(count=d["count"] + 1, last_s=t, values=values)
         t_end = time.monotonic() - t0
         rows, ok = [], True
+        wanted = drv.expected_cycles()  # e.g. an ODrive's encoder: every tick, not its factory 10 ms
         for name in required + sorted(set(seen) - set(required)):
             spec = port.codec.spec(name)
+            cycle = wanted.get(name, spec.cycle_s)
             d = seen.get(name)
             row = {"message": name, "id": f"{spec.frame_id:#05x}", "required": name in required,
-                   "expected_hz": round(1.0 / spec.cycle_s, 3) if spec.cycle_s else None}
+                   "expected_hz": round(1.0 / cycle, 3) if cycle else None}
             if d is None:
                 row.update(status="MISSING", count=0)
             else:
-                status, rate, age = feed_status(spec.cycle_s, d["count"], d["first_s"], d["last_s"], t_end)
+                status, rate, age = feed_status(cycle, d["count"], d["first_s"], d["last_s"], t_end)
                 row.update(status=status, count=d["count"], rate_hz=round(rate, 1) if rate else None, age_ms=round(age * 1e3, 1),
                            value=_describe(drv, name, d["values"]))
             if row["required"] and row["status"] != "OK":
@@ -255,10 +257,14 @@ def dry_run(rig: Rig, bus: can.BusABC, listen_s: float, log: str | None = None) 
         lines.append("(* not needed by this rig's firmware)")
         if problem:
             lines.append(f"driver: {problem}")
+        setup = drv.bring_up(t_end)
+        if setup:
+            lines.append("configure the drive (odrivetool), then declare the same in the rig file's [driver.odrive_config]:")
+            lines += [f"  {line}" for line in setup]
         bad = [r["message"] for r in rows if r["required"] and r["status"] != "OK"]
         lines.append("ready to arm: " + ("yes" if ok and not problem else "no" + (f" ({', '.join(bad)} not OK)" if bad else "")))
         ok = ok and not problem
-        return ok, {"ok": ok, "listened_s": round(t_end, 3), "driver": drv.name, "driver_problem": problem, "messages": rows,
+        return ok, {"ok": ok, "listened_s": round(t_end, 3), "driver": drv.name, "driver_problem": problem, "messages": rows, "configure": setup,
                     "frames_sent": port.sent, "text": "\n".join(lines)}
     finally:
         port.close(stop_logger=True)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from firmware_model import Channel, ConfigError, FirmwareConfig, Gains, Limits
 from hal.drivers import PROFILES, DriverSetup, DriverSetupError, Mounting, codec_for
+from hal.drivers.odrive_config import ODriveConfig, ODriveConfigError
 from hal.ports import ChannelSource
 from sim_plant import BeamParams, ParameterError
 from sim_plant.rig import AccelConfig, DriverConfig, GaugeConfig
@@ -55,7 +56,10 @@ class Rig:
     source: str = "<defaults>"
 
     def driver_setup(self) -> DriverSetup:
-        return DriverSetup(self.driver.profile, self.driver.node_id, self.mounting)
+        d = self.driver
+        drive = d.odrive_config if d.odrive_config is not None or d.profile != "odrive" else ODriveConfig(d.firmware)
+        return DriverSetup(d.profile, d.node_id, self.mounting, d.firmware, drive, d.velocity_limit_turns_s, d.torque_tolerance_nm,
+                           d.torque_tolerance_s, 1.0 / self.run.rate_hz, self.bus.bitrate)
 
     def codec(self):
         """A node's codec for this rig: flexrig.dbc plus the driver profile's DBC at its IDs."""
@@ -132,6 +136,41 @@ def _firmware(data: dict, rate_hz: float, where: str, limit_required: bool = Fal
         raise RigFileError(f"{where}: {e}") from None
 
 
+# [driver] keys that belong to one kind of driver: the rig's own simulated driver, or an ODrive
+# (whose own watchdog and torque limit are the drive's configuration, [driver.odrive_config])
+FLEXRIG_ONLY = {"torque_limit_nm": "the drive's current limit comes from Set_Limits (the firmware's torque_limit_nm)",
+                "watchdog_s": "set axis0.config.enable_watchdog and axis0.config.watchdog_timeout in [driver.odrive_config]"}
+ODRIVE_ONLY = ("firmware", "velocity_limit_turns_s", "torque_tolerance_nm", "torque_tolerance_s", "odrive_config")
+
+
+def _driver(data, where: str) -> DriverConfig:
+    if not isinstance(data, dict):
+        raise RigFileError(f"{where} must be a table")
+    profile = data.get("profile", DriverConfig.profile)
+    if profile == "odrive":
+        for key, instead in FLEXRIG_ONLY.items():
+            if key in data:
+                raise RigFileError(f"{where}.{key} does not apply to an ODrive: {instead}")
+    else:
+        for key in ODRIVE_ONLY:
+            if key in data:
+                raise RigFileError(f"{where}.{key} applies to the odrive driver only (profile is {profile!r})")
+    data = dict(data)
+    table = data.pop("odrive_config", None)
+    for key in ("velocity_limit_turns_s", "torque_tolerance_nm", "torque_tolerance_s"):
+        v = data.get(key)
+        if key in data and (isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0)):
+            raise RigFileError(f"{where}.{key} must be a finite number > 0, got {v!r}")
+    driver = _table(DriverConfig, data, where)
+    if profile == "odrive":
+        try:
+            drive = ODriveConfig.from_mapping(driver.firmware, {} if table is None else table)
+        except ODriveConfigError as e:
+            raise RigFileError(f"{where.removesuffix('[driver]')}[driver.odrive_config]: {e}") from None
+        driver = replace(driver, odrive_config=drive)
+    return driver
+
+
 TOP = {"plant", "model", "run", "firmware", "driver", "mounting", "strain_gauges", "accelerometer", "bus"}
 
 
@@ -168,7 +207,7 @@ def rig_from_dict(data: dict, source: str = "<dict>", deploy: bool = False) -> R
         raise RigFileError(f"{source} [plant]: {e}") from None
     run = _table(RunConfig, data.get("run", {}), f"{source} [run]")
     gauges = data.get("strain_gauges")
-    driver = _table(DriverConfig, data.get("driver", {}), f"{source} [driver]")
+    driver = _driver(data.get("driver", {}), f"{source} [driver]")
     mounting = data.get("mounting", {})
     if not isinstance(mounting, dict):
         raise RigFileError(f"{source} [mounting] must be a table")
@@ -204,6 +243,8 @@ def validate(rig: Rig) -> Rig:
         raise RigFileError(f"{s} [run].mode must be 'lockstep' or 'realtime', got {rig.run.mode!r}")
     _check_positive(f"{s} [driver]", rig.driver, ["torque_limit_nm"])
     d = rig.driver
+    if d.firmware not in ("0.5", "0.6"):
+        raise RigFileError(f"{s} [driver].firmware must be \"0.5\" or \"0.6\" (the ODrive's firmware version), got {d.firmware!r}")
     if isinstance(d.watchdog_s, bool) or not isinstance(d.watchdog_s, (int, float)) or not (math.isfinite(d.watchdog_s) and d.watchdog_s >= 0):
         raise RigFileError(f"{s} [driver].watchdog_s must be a finite number >= 0 s, got {d.watchdog_s!r}")
     if d.profile not in PROFILES:

@@ -159,8 +159,10 @@ class Schedule:
     data; here the data are sampled at the tick and time may be simulated, so the loop owner's
     clock decides."""
 
-    def __init__(self, codec: Codec, names: list[str], t0: float = 0.0):
-        self.cycles = {n: codec.spec(n).cycle_s for n in names}
+    def __init__(self, codec: Codec, names: list[str], t0: float = 0.0, cycles: dict[str, float | None] | None = None):
+        """cycles: a device's own cycle times where they are not its DBC's (a configured drive's)."""
+        cycles = cycles or {}
+        self.cycles = {n: cycles[n] if n in cycles else codec.spec(n).cycle_s for n in names}
         self.due = {n: t0 for n in names}
 
     def due_now(self, t: float, eps: float = 1e-9) -> list[str]:

@@ -13,12 +13,16 @@ def frame_bits(length: int, extended: bool = False) -> int:
     return stuffable + (stuffable - 1) // 4 + 13
 
 
-def bus_load(codec: Codec, bitrate: int, rate_scale: float = 1.0, exclude: tuple[str, ...] = ()) -> dict:
+def bus_load(codec: Codec, bitrate: int, rate_scale: float = 1.0, exclude: tuple[str, ...] = (),
+             cycles: dict[str, float | None] | None = None) -> dict:
     """Bits per second of every cyclic message (but those in exclude: not on this bus, e.g. the
-    ones a driver profile replaces), and the total as a percent of bitrate."""
+    ones a driver profile replaces), and the total as a percent of bitrate.  cycles: a device's
+    configured cycle times where they are not its DBC's (None: not sent)."""
     per = {}
+    cycles = cycles or {}
     for spec in codec.by_name.values():
-        if spec.cycle_s and spec.name not in exclude:
-            per[spec.name] = frame_bits(spec.length, spec.message.is_extended_frame) / spec.cycle_s * rate_scale
+        cyc = cycles[spec.name] if spec.name in cycles else spec.cycle_s
+        if cyc and spec.name not in exclude:
+            per[spec.name] = frame_bits(spec.length, spec.message.is_extended_frame) / cyc * rate_scale
     total = sum(per.values())
     return {"bits_per_s": total, "percent": 100.0 * total / bitrate, "per_message_bits_per_s": per}

@@ -2,7 +2,8 @@
 
 - HubDriver: applies TorqueCommand within its own torque limit; a command watchdog removes
   torque when commands stop (latched until a DriveEnable = 0 command); E-stop disables it.
-  With [driver] profile = "odrive", a simulated ODrive (odrive_sim.py) takes its place.
+  With [driver] profile = "odrive", a simulated ODrive (odrive_sim.py) takes its place, as
+  configured by [driver.odrive_config] (a factory-default drive when that is empty).
 - StrainAmp: gauges at locations on the beam, each at distance c from the neutral axis:
   strain = c * y''(x) (in microstrain), plus bias and noise, quantised to the ADC step, delayed.
 - TipAccelerometer: x theta'' + y''(L) at the tip, plus noise, clipped to its range, delayed.
@@ -22,7 +23,7 @@ from hal.drivers import Mounting
 from .direct import ZohPlant
 from .injection import DELAY_TICKS, FLOOD_PER_TICK, NOISE_BURST_USTRAIN, Injection
 from .model import PlantModel
-from .odrive_sim import SimODrive
+from .odrive_sim import SimODrive, sim_config
 
 SENSOR_TX = ["StrainSample", "TipAccel"]
 DRIVER_STATUS = {"DISABLED": 0, "ENABLED": 1, "WATCHDOG_TRIPPED": 2, "FAULT": 3}  # DBC VAL_ DriverStatus
@@ -32,9 +33,14 @@ DRIVER_STATUS = {"DISABLED": 0, "ENABLED": 1, "WATCHDOG_TRIPPED": 2, "FAULT": 3}
 class DriverConfig:
     profile: str = "flexrig"  # the driver's protocol: flexrig (the rig's own) or odrive (CAN Simple)
     node_id: int = 3  # odrive: the axis's CAN node ID
-    torque_limit_nm: float = 10.0  # the driver's own hub torque limit
-    watchdog_s: float = 0.02  # no command for this long: torque off (0 disables the ODrive's)
+    torque_limit_nm: float = 10.0  # flexrig: the rig's driver's own hub torque limit
+    watchdog_s: float = 0.02  # flexrig: no command for this long, torque off
     velocity_noise_rad_s: float = 0.0
+    firmware: str = "0.6"  # odrive: the drive's firmware version, "0.5" or "0.6"
+    velocity_limit_turns_s: float | None = None  # odrive: motor turns/s, sent in Set_Limits (required)
+    torque_tolerance_nm: float = 0.5  # odrive: commanded vs achieved hub torque ...
+    torque_tolerance_s: float = 0.05  # ... beyond the tolerance this long while RUNNING: "torque not achieved"
+    odrive_config: object | None = None  # odrive: what was set on the drive with odrivetool (hal.drivers.odrive_config.ODriveConfig)
 
 
 @dataclass(frozen=True)
@@ -78,7 +84,7 @@ class HubDriver:
             self.tau_cmd = float(v["TorqueCmd"])
             self.last_cmd_t = t
 
-    def torque(self, t: float) -> float:
+    def torque(self, t: float, theta: float = 0.0, thetadot: float = 0.0) -> float:
         if self.enabled and not self.tripped and t - self.last_cmd_t > self.cfg.watchdog_s:
             self.tripped = True
         if not self.enabled or self.tripped or self.estopped:
@@ -98,10 +104,10 @@ class HubDriver:
         return {"EncoderAngle": theta, "HubVelocity": thetadot, "DriverStatus": self.status}
 
 
-def make_driver(cfg: DriverConfig, mounting: Mounting = Mounting()) -> HubDriver | SimODrive:
+def make_driver(cfg: DriverConfig, mounting: Mounting = Mounting(), codec=None) -> HubDriver | SimODrive:
     """The simulated driver for the profile (each profile that has one)."""
     if cfg.profile == "odrive":
-        return SimODrive(cfg, mounting)
+        return SimODrive(sim_config(cfg.odrive_config, mounting, cfg.firmware), codec)
     if cfg.profile == "flexrig":
         return HubDriver(cfg)
     raise ValueError(f"the virtual rig has no simulated driver for profile {cfg.profile!r} (it has: flexrig, odrive)")
@@ -127,9 +133,12 @@ class CanRig:
         self.plant = ZohPlant(model)
         self.dt = dt
         self.driver_cfg = driver
-        self.driver = make_driver(driver, mounting)
+        self.driver = make_driver(driver, mounting, port.codec)
         self.tx = list(self.driver.tx) + SENSOR_TX
-        self._every_step = [n for n in self.tx if (port.codec.spec(n).cycle_s or 0) <= dt + 1e-12]
+        # each device's own cycle: a configured drive's (the simulated ODrive's rates), else the DBC's
+        own = getattr(self.driver, "cycles_s", {})
+        cycles = {n: own[n] if n in own else port.codec.spec(n).cycle_s for n in self.tx}
+        self._every_step = [n for n in self.tx if (cycles[n] or 0) <= dt + 1e-12]
         self.gauges = gauges
         self.gauge_maps = [model.output("strain", g.location_m) for g in gauges]
         self.accel_cfg = accel
@@ -137,7 +146,7 @@ class CanRig:
         self.rng = np.random.default_rng(seed)
         self.strain_delay = Delay(max((g.latency_samples for g in gauges), default=0))
         self.accel_delay = Delay(accel.latency_samples)
-        self.schedule = Schedule(port.codec, self.tx)
+        self.schedule = Schedule(port.codec, self.tx, cycles=cycles)
         self.k = 0
         self.t_rec: list[float] = []
         self.X_rec: list[np.ndarray] = []
@@ -180,7 +189,7 @@ class CanRig:
     def step_to(self, t: float) -> None:
         dt = self.dt
         while (now := self.k * dt) + 0.5 * dt <= t:
-            tau = self.driver.torque(now)
+            tau = self.driver.torque(now, self.plant.theta, self.plant.thetadot)
             self.t_rec.append(now)
             self.X_rec.append(self.plant.x.copy())
             self.tau_rec.append(tau)

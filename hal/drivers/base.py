@@ -85,6 +85,13 @@ class DriverSetup:
     profile: str = "flexrig"
     node_id: int = 3
     mounting: Mounting = Mounting()
+    firmware: str = "0.6"  # the driver's firmware version (odrive: "0.5" or "0.6")
+    drive_config: object | None = None  # what was set on the drive itself (odrive: an ODriveConfig)
+    velocity_limit_turns_s: float | None = None  # motor side, sent to a drive that takes one (odrive: Set_Limits)
+    torque_tolerance_nm: float = 0.5  # hub side: commanded minus achieved torque beyond this ...
+    torque_tolerance_s: float = 0.05  # ... for this long while RUNNING is a driver fault ("torque not achieved")
+    loop_period_s: float = 1e-3  # the firmware's tick (a driver's feedback must come at least this often)
+    bus_bitrate: int = 1_000_000  # the bus's bit rate (what the driver must be set to)
 
 
 class JointReading(NamedTuple):
@@ -153,3 +160,18 @@ class DriverProfile(ABC):
     @abstractmethod
     def describe(self, name: str, values: dict) -> str:
         """One line of a feedback message in firmware units (for the dry run)."""
+
+    def bring_up(self, t: float) -> list[str]:
+        """What to configure on the driver itself, in its own tool's words, computed from what was
+        heard on the bus until t and from the rig file (for the dry run; none by default)."""
+        return []
+
+    def cycle_overrides(self) -> dict[str, float | None]:
+        """The cycle times the driver is configured to send at, where they differ from its DBC's
+        (for the bus load; message -> seconds, None for not sent)."""
+        return {}
+
+    def expected_cycles(self) -> dict[str, float | None]:
+        """The cycle each feedback message must come at for this firmware (for the dry run's
+        rate check), where it is not the DBC's."""
+        return {}
