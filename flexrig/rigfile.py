@@ -253,6 +253,7 @@ def validate(rig: Rig) -> Rig:
         raise RigFileError(f"{s} [driver].watchdog_s must be > 0 for the flexrig driver (its watchdog cannot be disabled)")
     try:
         rig.codec()  # the profile's own checks: its IDs beside flexrig's, its mounting
+        PROFILES[d.profile].check_setup(rig.driver_setup())  # the values it needs to arm
     except DriverSetupError as e:
         raise RigFileError(f"{s} [driver]: {e}") from None
     if len(rig.strain_gauges) > 2:

@@ -92,9 +92,13 @@ class Codec:
     """Encode and decode every message of one DBC (plus, optionally, a vendor DBC such as a motor
     driver's protocol, its IDs moved by an offset), with E2E protection where the DBC has it."""
 
-    def __init__(self, path: Path | str = DEFAULT_DBC, extra: tuple[tuple[Path | str, int], ...] = ()):
+    def __init__(self, path: Path | str = DEFAULT_DBC, extra: tuple[tuple[Path | str, int], ...] = (), drop: tuple[str, ...] = ()):
+        """drop: messages of the main DBC that are not on this bus (a driver profile's replaced ones)."""
         self.path = Path(path)
         self.db = cantools.database.load_file(str(self.path), strict=True)
+        if drop:
+            self.db.messages[:] = [m for m in self.db.messages if m.name not in drop]
+            self.db.refresh()
         for extra_path, offset in extra:
             self._merge(Path(extra_path), offset)
         self.by_name: dict[str, MessageSpec] = {}

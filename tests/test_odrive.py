@@ -1,5 +1,7 @@
 """The odrive driver profile: CAN Simple frames byte for byte, node IDs, mounting conversions,
-the regulation through the simulated ODrive, arming refusals, and the exit paths."""
+the regulation through the simulated ODrive, arming refusals, and the exit paths.  The rig is
+examples/odrive.toml: an ODrive configured as its dry run says (tests/test_odrive_bringup.py
+walks a factory-fresh one there)."""
 import math
 import threading
 import time
@@ -18,29 +20,43 @@ from flexrig.simrun import make_firmware, make_rig, rig_node, run_embedded
 from hal.bus import Port
 from hal.codec import E2EReceiver
 from hal.drivers import DriverSetup, DriverSetupError, Mounting, codec_for
-from hal.drivers.odrive import AXIS_CLOSED_LOOP, AXIS_IDLE, ESTOP_REQUESTED, WATCHDOG_TIMER_EXPIRED, error_names
+from hal.drivers.odrive import choice, choices, flag_names
 from sim_plant.injection import parse_injection
 
-ODRIVE = {"profile": "odrive", "node_id": 3}
-RIG = load_rig(None, ODRIVE)
+EXAMPLE = "examples/odrive.toml"
+RIG = load_rig(EXAMPLE)
+ODRIVE = {"profile": "odrive", "node_id": 3, "velocity_limit_turns_s": 10.0, "odrive_config": dict(RIG.driver.odrive_config.declared)}
+KT = {"torque_constant_nm_per_a": RIG.mounting.torque_constant_nm_per_a}
 FLEX = load_rig(None)
-CODEC = codec_for(DriverSetup("odrive", 3))
+CODEC = RIG.codec()
+AXIS_IDLE = choice(CODEC, "Heartbeat", "Axis_State", "IDLE")
+AXIS_CLOSED_LOOP = choice(CODEC, "Heartbeat", "Axis_State", "CLOSED_LOOP_CONTROL")
+ESTOP_REQUESTED = choice(CODEC, "Heartbeat", "Axis_Error", "ESTOP_REQUESTED")
+WATCHDOG_TIMER_EXPIRED = choice(CODEC, "Heartbeat", "Axis_Error", "WATCHDOG_TIMER_EXPIRED")
+
+
+def error_names(bits: int) -> str:
+    return flag_names(choices(CODEC, "Heartbeat", "Axis_Error"), bits)
 
 
 # ---- the DBC against the protocol's documented layout -----------------------------------------
 # Bytes worked out by hand from the protocol description: ID = node_id << 5 | cmd_id, little-endian,
 # IEEE-754 single floats (1.5 = 0x3FC00000, 1.0 = 0x3F800000, -2.5 = 0xC0200000, 100 = 0x42C80000,
-# 10 = 0x41200000).
-@pytest.mark.parametrize("name,values,frame_id,data", [
-    ("Set_Input_Torque", {"Input_Torque": 1.5}, 0x06E, "0000c03f"),
-    ("Set_Axis_State", {"Axis_Requested_State": 8}, 0x067, "08000000"),
-    ("Set_Controller_Mode", {"Control_Mode": 1, "Input_Mode": 1}, 0x06B, "0100000001000000"),
-    ("Set_Limits", {"Velocity_Limit": 100.0, "Current_Limit": 10.0}, 0x06F, "0000c84200002041"),
-    ("Clear_Errors", {"Identify": 0}, 0x078, "00"),
-    ("Estop", {}, 0x062, ""),
+# 10 = 0x41200000); every command with a payload is 8 bytes, as both published DBCs define them.
+@pytest.mark.parametrize("firmware,name,values,frame_id,data", [
+    ("0.6", "Set_Input_Torque", {"Input_Torque": 1.5}, 0x06E, "0000c03f00000000"),
+    ("0.6", "Set_Axis_State", {"Axis_Requested_State": 8}, 0x067, "0800000000000000"),
+    ("0.6", "Set_Controller_Mode", {"Control_Mode": 1, "Input_Mode": 1}, 0x06B, "0100000001000000"),
+    ("0.6", "Set_Limits", {"Velocity_Limit": 100.0, "Current_Limit": 10.0}, 0x06F, "0000c84200002041"),
+    ("0.6", "Clear_Errors", {"Identify": 0}, 0x078, "00"),
+    ("0.6", "Estop", {}, 0x062, ""),
+    ("0.5", "Set_Input_Torque", {"Input_Torque": 1.5}, 0x06E, "0000c03f00000000"),
+    ("0.5", "Set_Axis_State", {"Axis_Requested_State": 8}, 0x067, "0800000000000000"),
+    ("0.5", "Clear_Errors", {}, 0x078, ""),  # 0.5.6: no payload
+    ("0.5", "Estop", {}, 0x062, ""),
 ])
-def test_commands_encode_to_the_documented_bytes(name, values, frame_id, data):
-    fid, payload = codec_for(DriverSetup("odrive", 3)).encode(name, values)
+def test_commands_encode_to_the_documented_bytes(firmware, name, values, frame_id, data):
+    fid, payload = codec_for(DriverSetup("odrive", 3, firmware=firmware)).encode(name, values)
     assert (fid, payload.hex()) == (frame_id, data)
 
 
@@ -51,18 +67,23 @@ def test_feedback_decodes_from_the_documented_bytes():
     name, enc = rx.decode(0x069, bytes.fromhex("0000803f000020c0"))
     assert name == "Get_Encoder_Estimates" and (enc["Pos_Estimate"], enc["Vel_Estimate"]) == (1.0, -2.5)
     assert rx.stats.dropped_total == 0
+    # 0.5.x: bytes 5, 6, 7 are the motor, encoder and controller error flags, bit 63 trajectory done
+    c05 = codec_for(DriverSetup("odrive", 3, firmware="0.5"))
+    name, hb = E2EReceiver(c05, c05.messages_for("FIRMWARE")).decode(0x061, bytes.fromhex("0008000008000081"))
+    assert hb["Axis_Error"] == 0x800 and hb["Axis_State"] == 8 and (hb["Motor_Error_Flag"], hb["Encoder_Error_Flag"]) == (0, 0)
+    assert hb["Controller_Error_Flag"] == 1 and hb["Trajectory_Done_Flag"] == 1
 
 
 @pytest.mark.parametrize("node", [1, 3, 7, 9, 31, 62])
 def test_every_id_is_node_shifted_by_five_plus_the_command_id(node):
     base = {"Heartbeat": 0x01, "Estop": 0x02, "Get_Error": 0x03, "Set_Axis_State": 0x07, "Get_Encoder_Estimates": 0x09,
-            "Set_Controller_Mode": 0x0B, "Set_Input_Torque": 0x0E, "Set_Limits": 0x0F, "Clear_Errors": 0x18}
+            "Set_Controller_Mode": 0x0B, "Set_Input_Torque": 0x0E, "Set_Limits": 0x0F, "Get_Iq": 0x14, "Clear_Errors": 0x18}
     c = codec_for(DriverSetup("odrive", node))
     assert {n: c.spec(n).frame_id for n in base} == {n: node << 5 | cmd for n, cmd in base.items()}
     assert not any(c.spec(n).e2e for n in base) and c.spec("StrainSample").e2e
 
 
-@pytest.mark.parametrize("node,clash", [(0, "EStop"), (2, "StrainSample"), (8, "FwTelemetry"), (16, "OperatorCommand")])
+@pytest.mark.parametrize("node,clash", [(0, "EStop"), (2, "StrainSample"), (8, "FwStatus"), (16, "OperatorCommand")])
 def test_a_node_id_whose_ids_clash_with_flexrig_messages_is_refused(node, clash):
     with pytest.raises(DriverSetupError, match=clash):
         codec_for(DriverSetup("odrive", node))
@@ -97,7 +118,7 @@ def test_mounting_scales_and_signs():
                                        ("torque_constant_nm_per_a", -0.1), ("bogus", 1)])
 def test_bad_mounting_is_one_clear_error(key, value):
     with pytest.raises(RigFileError, match=r"\[mounting\]"):
-        rig_from_dict({"driver": ODRIVE, "mounting": {key: value}})
+        rig_from_dict({"driver": ODRIVE, "mounting": {**KT, key: value}})
 
 
 def test_mounting_with_the_flexrig_driver_is_refused():
@@ -115,13 +136,20 @@ def start_index(r) -> int:
     return next(i for i, rec in enumerate(r.firmware.records) if rec.state == State.RUNNING)
 
 
-@pytest.mark.parametrize("mounting", [{}, {"gear_ratio": 12.5, "direction": -1, "encoder_zero_turns": 3.7, "torque_constant_nm_per_a": 0.08}])
-def test_regulation_through_the_odrive_matches_the_flexrig_profile(flexrig_run, mounting):
-    rig = rig_from_dict({"driver": ODRIVE, "mounting": mounting, "firmware": {"torque_limit_nm": 10.0}})
+@pytest.mark.parametrize("firmware,mounting", [("0.6", KT), ("0.6", {"gear_ratio": 12.5, "direction": -1, "encoder_zero_turns": 3.7,
+                                                                     "torque_constant_nm_per_a": 0.08}), ("0.5", KT)])
+def test_regulation_through_the_odrive_matches_the_flexrig_profile(flexrig_run, firmware, mounting):
+    drive = dict(ODRIVE["odrive_config"]) | {RIG.driver.odrive_config.path("torque_constant_nm_per_a"): mounting["torque_constant_nm_per_a"]}
+    if firmware == "0.5":  # the same settings under 0.5.x's property names
+        from hal.drivers.odrive_config import PROPERTIES
+        by_path = {p.path: role for role, p in PROPERTIES["0.6"].items()}
+        drive = {PROPERTIES["0.5"][by_path[k]].path: v for k, v in drive.items()}
+    rig = rig_from_dict({"driver": ODRIVE | {"firmware": firmware, "odrive_config": drive}, "mounting": mounting,
+                         "firmware": {"torque_limit_nm": 10.0}})
     r = run_embedded(rig, 4.0)
     assert r.firmware.state is State.RUNNING and r.firmware.faults == Fault.NONE
     a, b = start_index(flexrig_run), start_index(r)
-    assert 0 < b <= 12  # closed loop is seen in the first Heartbeat (10 ms cycle) after the request
+    assert 0 < b <= 102  # closed loop is seen in the first Heartbeat (the factory 100 ms cycle) after the request
     n = min(len(flexrig_run.firmware.records) - a, len(r.firmware.records) - b)
     th_f = np.array([rec.theta_rad for rec in flexrig_run.firmware.records[a:a + n]])
     th_o = np.array([rec.theta_rad for rec in r.firmware.records[b:b + n]])
@@ -281,7 +309,7 @@ def test_arming_is_refused_without_a_torque_limit():
     fw = idle_after(GOOD)
     fw.config = FirmwareConfig(limits=Limits(torque_limit_nm=None))
     assert fw.arm() is CommandResult.REJECTED_NOT_READY and "torque limit" in fw.refusal
-    deploy = load_rig(None, ODRIVE, deploy=True)
+    deploy = rig_from_dict({"driver": ODRIVE, "mounting": KT}, deploy=True)
     assert deploy.firmware.limits.torque_limit_nm is None  # a vendor driver gets no default limit
     assert load_rig(None, deploy=True).firmware.limits.torque_limit_nm == 10.0  # the rig's own driver keeps it
 
@@ -329,10 +357,10 @@ def test_a_driver_error_refuses_arming_until_the_operators_reset_clears_it():
         canrig.driver.on_frame("Set_Axis_State", {"Axis_Requested_State": AXIS_CLOSED_LOOP}, 5e-3)
         assert canrig.driver.axis_state == AXIS_IDLE and canrig.driver.refused_requests == 1  # the ODrive refuses too
         op.send("OperatorCommand", {"Request": 3, "Setpoint": 0.0}, 5e-3)  # flexrig ctl reset
-        ticks(5, 15)  # the reset goes out as Clear_Errors; the next Heartbeat shows no error
+        ticks(5, 105)  # the reset goes out as Clear_Errors; the next Heartbeat (100 ms cycle) shows no error
         assert canrig.driver.axis_error == 0 and fw.last_result is CommandResult.ACCEPTED
         assert fw.arm() is CommandResult.ACCEPTED
-        ticks(20, 30)
+        ticks(110, 110)
         assert fw.state is State.RUNNING and canrig.driver.axis_state == AXIS_CLOSED_LOOP
     finally:
         for b in buses:
@@ -341,7 +369,7 @@ def test_a_driver_error_refuses_arming_until_the_operators_reset_clears_it():
 
 def test_torque_cap_lowers_never_raises():
     assert apply_torque_cap(RIG, 2.0).firmware.limits.torque_limit_nm == 2.0
-    assert apply_torque_cap(load_rig(None, ODRIVE, deploy=True), 1.0).firmware.limits.torque_limit_nm == 1.0
+    assert apply_torque_cap(rig_from_dict({"driver": ODRIVE, "mounting": KT}, deploy=True), 1.0).firmware.limits.torque_limit_nm == 1.0
     with pytest.raises(UsageError, match="only lower"):
         apply_torque_cap(RIG, 20.0)
 
@@ -395,7 +423,7 @@ def test_dry_run_reports_each_device_and_sends_nothing(skip):
         heard.add(m.arbitration_id)
     fw_bus.shutdown()
     mon.shutdown()
-    rig_ids = {RIG.codec().spec(n).frame_id for n in ("Heartbeat", "Get_Encoder_Estimates", "StrainSample", "TipAccel")}
+    rig_ids = {RIG.codec().spec(n).frame_id for n in ("Heartbeat", "Get_Encoder_Estimates", "Get_Iq", "StrainSample", "TipAccel")}
     assert heard <= rig_ids and report["frames_sent"] == 0  # the bus carried only the devices' frames
     rows = {r["message"]: r for r in report["messages"]}
     assert report["ok"] is good
@@ -404,13 +432,13 @@ def test_dry_run_reports_each_device_and_sends_nothing(skip):
         if name in skip:
             assert rows[name]["status"] == "MISSING" and rows[name]["count"] == 0
         else:  # heard; whether at full rate depends on this machine's load (feed_status is tested exactly below)
-            assert rows[name]["count"] > 10 and rows[name]["status"] in ("OK", "SLOW")
+            assert rows[name]["count"] >= (3 if name == "Heartbeat" else 10) and rows[name]["status"] in ("OK", "SLOW")
     assert "theta" in rows["Get_Encoder_Estimates"]["value"] and rows["TipAccel"]["required"] is False
     if skip:
         assert not good and "ready to arm: no" in report["text"]
     else:
         assert "IDLE" in rows["Heartbeat"]["value"]
-        assert good is all(rows[n]["status"] == "OK" for n in ("Heartbeat", "Get_Encoder_Estimates", "StrainSample"))
+        assert good is all(rows[n]["status"] == "OK" for n in ("Heartbeat", "Get_Encoder_Estimates", "Get_Iq", "StrainSample"))
 
 
 @pytest.mark.parametrize("count,first,last,now,status", [

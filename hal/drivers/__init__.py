@@ -30,7 +30,7 @@ def codec_for(setup: DriverSetup) -> Codec:
     cls = profile_class(setup.profile)
     extra = cls.dbc(setup)
     try:
-        codec = Codec(DEFAULT_DBC, extra)
+        codec = Codec(DEFAULT_DBC, extra, drop=cls.replaces)  # the replaced messages are not on its bus
     except ValueError as e:
         raise DriverSetupError(f"driver {setup.profile} at node_id {setup.node_id}: {e}") from None
     cls.check(setup, codec)

@@ -130,6 +130,10 @@ class DriverProfile(ABC):
     def check(cls, setup: DriverSetup, codec: Codec) -> None:
         """Raise DriverSetupError if the setup cannot work on this bus (e.g. an ID conflict)."""
 
+    @classmethod
+    def check_setup(cls, setup: DriverSetup) -> None:
+        """Raise DriverSetupError if the rig file lacks a value the profile needs (one line naming the key)."""
+
     def ingest(self, name: str, values: dict, t: float) -> bool:
         """Take a decoded frame; True if it was the driver's."""
         port = self.sensors.get(name)

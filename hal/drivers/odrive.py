@@ -120,6 +120,11 @@ class ODriveDriver(DriverProfile):
                 raise DriverSetupError(
                     f"ODrive node_id {n} owns IDs {n << 5:#05x}-{(n << 5) | 0x1F:#05x}, but flexrig's {m.name} is at {m.frame_id:#05x} "
                     f"(the ODrive would read it as command {m.frame_id & 0x1F:#04x}); choose another node_id, e.g. 3")
+
+    @classmethod
+    def check_setup(cls, setup: DriverSetup) -> None:
+        """What the profile needs from the rig file to arm (checked when the rig file loads)."""
+        n = setup.node_id
         if setup.mounting.torque_constant_nm_per_a is None:
             raise DriverSetupError("the odrive driver needs [mounting].torque_constant_nm_per_a (N m/A): Set_Limits carries a current "
                                    "limit and the torque check reads the drive's current")
@@ -186,9 +191,7 @@ class ODriveDriver(DriverProfile):
             return f"ODrive node {n} reports {what.strip()} (Axis_Error {err:#010x}); `flexrig ctl reset` sends Clear_Errors"
         if not enc.updates:
             return f"no Get_Encoder_Estimates from ODrive node {n} (set {c.path('encoder_rate_ms')})"
-        if self._stale("Get_Encoder_Estimates", c.rate_s("encoder_rate_ms"), t):
-            return f"ODrive node {n}: Get_Encoder_Estimates is {enc.age(t):.3f} s old"
-        cyc = self.measured_cycle_s("Get_Encoder_Estimates")
+        cyc = self.measured_cycle_s("Get_Encoder_Estimates")  # (its age is the firmware's: ENCODER_STALE)
         if cyc is not None and cyc > SLOW_FACTOR * self.setup.loop_period_s:
             return (f"ODrive node {n} sends Get_Encoder_Estimates every {cyc * 1e3:.1f} ms; the loop needs one every "
                     f"{self.setup.loop_period_s * 1e3:g} ms ({c.path('encoder_rate_ms')} = {self._tick_ms()})")
