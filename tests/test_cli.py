@@ -71,7 +71,7 @@ def test_bad_options_are_one_line_and_exit_2(args, needle):
 @pytest.mark.parametrize(
     "args,needle",
     [(["sim", "--driver", "odrive", "--node-id", "2"], "StrainSample"), (["sim", "--driver", "odrive", "--node-id", "99"], "node-id"),
-     (["sim", "--driver", "canopen"], "driver"), (["sim", "--direct", "--driver", "odrive"], "--direct"),
+     (["sim", "--driver", "canopen"], "driver"), (["sim", "--direct", "--driver", "odrive", "--rig", "examples/odrive.toml"], "--direct"),
      (["sim", "--engine", "compiled"], "--engine"), (["sim", "--direct", "--engine", "jit"], "engine"),
      (["firmware", "--driver", "odrive", "--torque-cap", "0"], "torque-cap"),
      (["firmware", "--torque-cap", "25", "-i", "virtual", "-c", "x"], "only lower"),
@@ -87,22 +87,24 @@ def test_bad_driver_options_are_one_line_and_exit_2(args, needle):
 
 
 def test_sim_through_the_odrive_profile_end_to_end(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "flexrig", "sim", "--driver", "odrive", "--duration", "2", "--json", "--out", str(tmp_path)],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run([sys.executable, "-m", "flexrig", "sim", "--rig", "examples/odrive.toml", "--duration", "2", "--json", "--out",
+                        str(tmp_path)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
     assert s["final_state"] == "RUNNING" and s["frames_dropped"] == 0 and abs(s["final_theta_error"]) < 0.01
-    assert s["bus_load_pct"] < 50.0
+    # at the drive's configured rates (encoder 1 ms, Get_Iq 10 ms, heartbeat 100 ms) and ODrive's DLC 8
+    # commands: 53.5 % of 1 Mbit/s (README), over the flexrig bus's 47 %
+    assert 53.0 < s["bus_load_pct"] < 54.0
     log = (tmp_path / "can.log").read_text()
     assert " can0 06E#" in log and " can0 069#" in log  # Set_Input_Torque and Get_Encoder_Estimates at node 3
 
 
 def test_dry_run_on_an_empty_bus_reports_every_device_missing_and_exits_1():
-    r = subprocess.run([sys.executable, "-m", "flexrig", "firmware", "--driver", "odrive", "--dry-run", "--listen", "0.3", "--json",
+    r = subprocess.run([sys.executable, "-m", "flexrig", "firmware", "--rig", "examples/odrive.toml", "--dry-run", "--listen", "0.3", "--json",
                         "-i", "virtual", "-c", "nobody-here"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 1, r.stderr
     rep = json.loads(r.stdout)
     assert rep["frames_sent"] == 0 and not rep["ok"]
     assert {m["message"]: m["status"] for m in rep["messages"]} == {"Heartbeat": "MISSING", "Get_Encoder_Estimates": "MISSING",
-                                                                    "StrainSample": "MISSING"}
+                                                                    "Get_Iq": "MISSING", "StrainSample": "MISSING"}
     assert "no Heartbeat from ODrive node 3" in rep["driver_problem"]

@@ -151,7 +151,7 @@ def odrive_commands(log):
     from flexrig.rigfile import load_rig
     from hal.codec import E2EReceiver
 
-    codec = load_rig(None, {"profile": "odrive"}).codec()
+    codec = load_rig("examples/odrive.toml").codec()
     rx = E2EReceiver(codec, codec.messages_for("ODRIVE"))
     out = []
     for m in can.LogReader(str(log)):
@@ -161,10 +161,17 @@ def odrive_commands(log):
     return out
 
 
+def no_limit(tmp_path):
+    """examples/odrive.toml without its torque limit (a vendor driver gets no default one)."""
+    p = tmp_path / "no-limit.toml"
+    p.write_text("\n".join(line for line in open("examples/odrive.toml").read().splitlines() if not line.startswith("torque_limit_nm")))
+    return p
+
+
 def test_odrive_rig_and_firmware_processes_regulate_and_stop_in_idle(remote_bus, tmp_path):
     summary = tmp_path / "rig.json"
-    rig = flexrig("rig", "--driver", "odrive", *remote_bus, "--summary", str(summary), "--idle-exit", "3")
-    fw = flexrig("firmware", "--driver", "odrive", "--node-id", "3", "--torque-cap", "10", *remote_bus, "--duration", "3",
+    rig = flexrig("rig", "--rig", "examples/odrive.toml", *remote_bus, "--summary", str(summary), "--idle-exit", "3")
+    fw = flexrig("firmware", "--rig", "examples/odrive.toml", "--node-id", "3", "--torque-cap", "10", *remote_bus, "--duration", "3",
                  "--log", str(tmp_path / "fw.log"))
     try:
         deadline = time.monotonic() + 60
@@ -191,8 +198,8 @@ def test_odrive_rig_and_firmware_processes_regulate_and_stop_in_idle(remote_bus,
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_odrive_firmware_without_a_torque_limit_refuses_to_arm_and_a_signal_stops_it_safely(remote_bus, tmp_path, sig):
-    rig = flexrig("rig", "--driver", "odrive", "--realtime", *remote_bus, "--idle-exit", "30")
-    fw = flexrig("firmware", "--driver", "odrive", "--realtime", *remote_bus, "--log", str(tmp_path / "fw.log"))
+    rig = flexrig("rig", "--rig", "examples/odrive-factory.toml", "--realtime", *remote_bus, "--idle-exit", "30")
+    fw = flexrig("firmware", "--rig", str(no_limit(tmp_path)), "--realtime", *remote_bus, "--log", str(tmp_path / "fw.log"))
     try:
         deadline = time.monotonic() + 60
         while ctl(remote_bus, "status", timeout=1.0).returncode != 0:
