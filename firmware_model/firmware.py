@@ -68,6 +68,7 @@ class Status:
     dt_margin: float
     overruns: int
     active_channels: int  # bit mask
+    setpoint_rad: float = math.nan  # theta_f now
 
 
 class CommandResult(IntEnum):
@@ -228,6 +229,7 @@ class Firmware:
             dt_margin=out.dt_margin if out and out.valid else 0.0,
             overruns=self.overruns,
             active_channels=sum(1 << i for i, c in enumerate(self.gains.channels) if c.kf > 0 and self.ch_active[i]),
+            setpoint_rad=self.theta_f,
         )
 
     def note_overruns(self, consecutive: int) -> None:

@@ -465,6 +465,10 @@ def build_parser() -> Parser:
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
 
+    from .monitor import add_parser as add_monitor_parser
+
+    add_monitor_parser(sub)
+
     c = sub.add_parser("ctl", help="operator host: arm, disarm, setpoint X, estop, reset, status, gains")
     c.add_argument("action", choices=["arm", "disarm", "setpoint", "estop", "reset", "status", "gains"])
     c.add_argument("value", nargs="?", type=finite_float, help="setpoint in rad")

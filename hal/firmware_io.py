@@ -13,7 +13,7 @@ from .bus import Port, Schedule
 from .drivers import DriverProfile, DriverSetup, FlexrigDriver
 from .ports import ChannelSource, SensorPort
 
-STATUS_MESSAGES = ["FwStatus", "FwTelemetry", "FwAccum"]
+STATUS_MESSAGES = ["FwStatus", "FwSetpoint", "FwTelemetry", "FwAccum"]  # a tick's FwTelemetry comes last but FwAccum: the live view takes a row on it
 REQUESTS = {1: "arm", 2: "disarm", 3: "reset", 4: "setpoint"}
 
 
@@ -113,5 +113,7 @@ def status_values(name: str, st: Status) -> dict[str, float]:
                 "ActiveChannels": st.active_channels, "OverrunCount": min(st.overruns, 255), "HubAngleFw": _finite(st.theta_rad)}
     if name == "FwTelemetry":
         return {"TorqueFw": st.tau_nm, "LyapunovCtrl": _finite(st.v_ctrl), "DtMargin": _finite(st.dt_margin)}
+    if name == "FwSetpoint":
+        return {"SetpointFw": _finite(st.setpoint_rad)}
     acc = list(st.integrals[:3]) + [0.0] * (3 - min(3, len(st.integrals)))
     return {f"Accum{i}": _finite(a) for i, a in enumerate(acc)}
