@@ -132,8 +132,8 @@ def test_monitor_command_headless_beside_the_rig_and_firmware_processes(remote_b
     # every RUNNING row the monitor saw is a tick of the firmware's own telemetry, to the DBC's resolution
     tel_theta = np.array([float(t["theta_rad"]) for t in telemetry if t["state"] == "3"])
     tel_tau = np.array([float(t["tau_nm"]) for t in telemetry if t["state"] == "3"])
-    for r in running[::10]:
-        k = np.argmin(np.abs(tel_theta - float(r["hub_angle_rad"])) + np.abs(tel_tau - float(r["torque_nm"])))
-        assert abs(tel_theta[k] - float(r["hub_angle_rad"])) <= 5e-5 + 1e-12 and abs(tel_tau[k] - float(r["torque_nm"])) <= 5e-4 + 1e-12
+    for r in running:  # (the two clocks differ across processes: match by value, both signals at once)
+        near = (np.abs(tel_theta - float(r["hub_angle_rad"])) <= 5e-5 + 1e-12) & (np.abs(tel_tau - float(r["torque_nm"])) <= 5e-4 + 1e-12)
+        assert near.any(), r
     assert abs(float(running[-1]["hub_angle_rad"]) - 0.5) < 0.01 and float(running[-1]["setpoint_rad"]) == 0.5
     assert "Heartbeat: axis state" in mon_out and "drops 0" in mon_out
