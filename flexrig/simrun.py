@@ -59,7 +59,7 @@ def make_model(rig: Rig):
 
 def make_rig(port: Port, rig: Rig, injections: tuple = ()) -> CanRig:
     return CanRig(port, make_model(rig), 1.0 / rig.run.rate_hz, rig.driver, rig.strain_gauges, rig.accelerometer,
-                  injections=injections, mounting=rig.mounting)
+                  injections=injections, mounting=rig.mounting, bus_bitrate=rig.bus.bitrate)
 
 
 def rig_node(rig: Rig) -> str:

@@ -5,6 +5,10 @@ rig file's [driver.odrive_config], an ODriveConfig).  Self-contained: it needs t
 
 Modelled, with the firmware source it follows (odriverobotics/ODrive fw-v0.5.6; 0.6.x where it
 differs):
+- the bus: a drive whose can.config.baud_rate (factory 250000, communication/can/odrive_can.hpp)
+  is not the bus's bit rate, or whose axis0.config.can.node_id (factory 0 = the axis number,
+  axis.cpp clear_config; from 0.6.9 unset) is not the rig's node, is not heard at all and hears
+  nothing;
 - factory state: IDLE, control mode POSITION_CONTROL, input mode PASSTHROUGH (controller.hpp),
   cyclic Heartbeat every 100 ms and Get_Encoder_Estimates every 10 ms, Get_Iq off (axis.hpp
   CANConfig_t), watchdog off (axis.hpp Config_t);
@@ -42,10 +46,22 @@ class SimODriveConfig:
 
     drive: ODriveConfig = field(default_factory=ODriveConfig)
     mounting: Mounting = Mounting()
+    node_id: int = 3  # where the rig's codec puts the drive's messages ([driver].node_id)
+    bus_bitrate: int = 1_000_000  # [bus].bitrate
 
     def __post_init__(self) -> None:
         if not isinstance(self.drive, ODriveConfig) or not isinstance(self.mounting, Mounting):
             raise ODriveConfigError("SimODriveConfig needs an ODriveConfig and a Mounting")
+        for name in ("node_id", "bus_bitrate"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ODriveConfigError(f"SimODriveConfig.{name} must be an integer >= 0, got {v!r}")
+
+    @property
+    def on_the_bus(self) -> bool:
+        """Set to the bus's bit rate and the rig's node ID (else nobody hears it, it hears nobody)."""
+        d = self.drive
+        return d.get("baud_rate") == self.bus_bitrate and d.get("node_id") == self.node_id
 
     @property
     def firmware(self) -> str:
@@ -63,7 +79,8 @@ class SimODrive:
         self.v05 = d.firmware == "0.5"
         self.cycles_s = {"Heartbeat": d.rate_s("heartbeat_rate_ms"), "Get_Encoder_Estimates": d.rate_s("encoder_rate_ms"),
                          "Get_Iq": d.rate_s("iq_rate_ms")}
-        self.tx = tuple(n for n, c in self.cycles_s.items() if c)
+        self.on_bus = cfg.on_the_bus
+        self.tx = tuple(n for n, c in self.cycles_s.items() if c and self.on_bus)
         st = lambda name: choice(codec, "Heartbeat", "Axis_State", name)  # noqa: E731
         self.IDLE, self.CLOSED_LOOP = st("IDLE"), st("CLOSED_LOOP_CONTROL")
         mode = lambda name: choice(codec, "Set_Controller_Mode", "Control_Mode", name)  # noqa: E731
@@ -95,6 +112,8 @@ class SimODrive:
         return self.axis_state
 
     def on_frame(self, name: str, v: dict, t: float) -> None:
+        if not self.on_bus:
+            return
         self.last_feed_t = t
         if name == "Estop":
             self.axis_error |= self.ESTOP
@@ -182,5 +201,6 @@ class SimODrive:
         return {"Pos_Estimate": m.motor_turns(theta), "Vel_Estimate": m.motor_turns_s(thetadot)}
 
 
-def sim_config(drive: ODriveConfig | None, mounting: Mounting, firmware: str = "0.6") -> SimODriveConfig:
-    return SimODriveConfig(drive if drive is not None else ODriveConfig(firmware), mounting)
+def sim_config(drive: ODriveConfig | None, mounting: Mounting, firmware: str = "0.6", node_id: int = 3,
+               bus_bitrate: int = 1_000_000) -> SimODriveConfig:
+    return SimODriveConfig(drive if drive is not None else ODriveConfig(firmware), mounting, node_id, bus_bitrate)

@@ -104,10 +104,10 @@ class HubDriver:
         return {"EncoderAngle": theta, "HubVelocity": thetadot, "DriverStatus": self.status}
 
 
-def make_driver(cfg: DriverConfig, mounting: Mounting = Mounting(), codec=None) -> HubDriver | SimODrive:
+def make_driver(cfg: DriverConfig, mounting: Mounting = Mounting(), codec=None, bus_bitrate: int = 1_000_000) -> HubDriver | SimODrive:
     """The simulated driver for the profile (each profile that has one)."""
     if cfg.profile == "odrive":
-        return SimODrive(sim_config(cfg.odrive_config, mounting, cfg.firmware), codec)
+        return SimODrive(sim_config(cfg.odrive_config, mounting, cfg.firmware, cfg.node_id, bus_bitrate), codec)
     if cfg.profile == "flexrig":
         return HubDriver(cfg)
     raise ValueError(f"the virtual rig has no simulated driver for profile {cfg.profile!r} (it has: flexrig, odrive)")
@@ -127,13 +127,13 @@ class Delay:
 class CanRig:
     def __init__(self, port: Port, model: PlantModel, dt: float, driver: DriverConfig = DriverConfig(),
                  gauges: tuple[GaugeConfig, ...] = (GaugeConfig(),), accel: AccelConfig = AccelConfig(), seed: int = 0,
-                 injections: tuple[Injection, ...] = (), mounting: Mounting = Mounting()):
+                 injections: tuple[Injection, ...] = (), mounting: Mounting = Mounting(), bus_bitrate: int = 1_000_000):
         self.port = port
         self.model = model
         self.plant = ZohPlant(model)
         self.dt = dt
         self.driver_cfg = driver
-        self.driver = make_driver(driver, mounting, port.codec)
+        self.driver = make_driver(driver, mounting, port.codec, bus_bitrate)
         self.tx = list(self.driver.tx) + SENSOR_TX
         # each device's own cycle: a configured drive's (the simulated ODrive's rates), else the DBC's
         own = getattr(self.driver, "cycles_s", {})

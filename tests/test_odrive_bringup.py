@@ -157,35 +157,69 @@ def odrivetool_settings(lines: list[str]) -> dict:
     return out
 
 
-def test_a_factory_default_drive_is_refused_with_the_reason():
-    r = run_embedded(FACTORY, 1.0)
+def test_a_factory_default_drive_is_not_heard_and_is_refused_with_the_reason():
+    """Out of the box an ODrive talks at 250 kbit/s at node 0: on the rig's 1 Mbit/s bus at node 3
+    it is not heard at all."""
+    r = run_embedded(FACTORY, 0.5)
     assert r.firmware.state is State.IDLE and not any(rec.state == State.RUNNING for rec in r.firmware.records)
     assert "DRIVER_FAULT" in r.firmware.refusal
-    drv = r.loop.hardware.driver
-    assert "Get_Encoder_Estimates every 10.0 ms" in drv.problem(r.rig.t) and "encoder_msg_rate_ms = 1" in drv.problem(r.rig.t)
-    assert np.all(np.array(r.rig.tau_rec) == 0.0)  # the drive never applied torque
+    problem = r.loop.hardware.driver.problem(r.rig.t)
+    assert problem.startswith("no Heartbeat from ODrive node 3") and "can.config.baud_rate" in problem
+    assert np.all(np.array(r.rig.tau_rec) == 0.0) and r.rig.driver.tx == ()  # the drive never applied torque, never spoke
 
 
-def test_the_dry_run_prints_what_to_set_and_that_configuration_arms_and_regulates(flexrig_run=None):
-    channel = f"factory-{time.monotonic_ns()}"
+def test_a_drive_heard_at_its_factory_rates_is_refused_for_its_encoder_rate():
+    r = run_embedded(on_the_bus(), 1.0)
+    assert r.firmware.state is State.IDLE and "DRIVER_FAULT" in r.firmware.refusal
+    problem = r.loop.hardware.driver.problem(r.rig.t)
+    assert "Get_Encoder_Estimates every 10.0 ms" in problem and "encoder_msg_rate_ms = 1" in problem
+
+
+def on_the_bus():
+    """A factory drive whose bit rate and node ID have been set (all else factory)."""
+    return rig_from_dict({"driver": {"profile": "odrive", "node_id": 3, "velocity_limit_turns_s": 10.0,
+                                     "odrive_config": {"can.config.baud_rate": 1_000_000, "axis0.config.can.node_id": 3}},
+                          "mounting": KT, "firmware": {"torque_limit_nm": 10.0}})
+
+
+def listen(rig, seconds: float) -> dict:
+    channel = f"dry-{time.monotonic_ns()}"
     fw_bus = can.Bus(interface="virtual", channel=channel)
-    _, close = publishing_rig(channel, FACTORY)
+    _, close = publishing_rig(channel, rig)
     try:
-        good, report = dry_run(FACTORY, fw_bus, 0.8)
+        good, report = dry_run(rig, fw_bus, seconds)
     finally:
         close()
         fw_bus.shutdown()
     assert not good and "ready to arm: no" in report["text"] and report["frames_sent"] == 0
-    assert [line.split("#")[0].strip() for line in report["configure"]] == [
-        "odrv0.axis0.config.can.encoder_msg_rate_ms = 1",  # measured: heard every 10 ms, the loop ticks at 1 ms
-        "odrv0.axis0.config.can.iq_msg_rate_ms = 10",  # measured: no Get_Iq
-        "odrv0.axis0.config.enable_watchdog = True",  # rig file: not declared
-        "odrv0.axis0.config.watchdog_timeout = 0.02",
-        "odrv0.axis0.controller.config.enable_torque_mode_vel_limit = False",  # rig file: 10 turns/s x 1/6 = 1.667 N m cap
-        "odrv0.axis0.config.motor.torque_constant = 0.0827",  # rig file: the motor's, not the factory 0.04
-        "odrv0.save_configuration()"]
-    assert "1.667 N m" in report["text"] and "heard every" in report["text"]
-    settings = odrivetool_settings(report["configure"])
+    return report
+
+
+REST = [
+    "odrv0.axis0.config.can.iq_msg_rate_ms = 10",  # measured: no Get_Iq
+    "odrv0.axis0.config.enable_watchdog = True",  # rig file: not declared
+    "odrv0.axis0.config.watchdog_timeout = 0.02",
+    "odrv0.axis0.controller.config.enable_torque_mode_vel_limit = False",  # rig file: 10 turns/s x 1/6 = 1.667 N m cap
+    "odrv0.axis0.config.motor.torque_constant = 0.0827",  # rig file: the motor's, not the factory 0.04
+    "odrv0.save_configuration()"]
+
+
+def code(lines):
+    return [line.split("#")[0].strip() for line in lines]
+
+
+def test_the_dry_run_prints_what_to_set_from_what_it_heard_and_the_rig_file():
+    heard = listen(on_the_bus(), 0.8)  # at its factory rates: the encoder every 10 ms, no Get_Iq
+    assert code(heard["configure"]) == ["odrv0.axis0.config.can.encoder_msg_rate_ms = 1"] + REST
+    assert "heard every 10" in heard["text"] and "1.667 N m" in heard["text"]
+    silent = listen(FACTORY, 0.3)  # not heard: its bit rate and node ID first, then everything
+    assert code(silent["configure"]) == ["odrv0.can.config.baud_rate = 1000000", "odrv0.axis0.config.can.node_id = 3",
+                                         "odrv0.axis0.config.can.encoder_msg_rate_ms = 1"] + REST
+
+
+def test_the_configuration_the_dry_run_prints_arms_and_regulates():
+    """A user types the factory drive's lines into odrivetool and copies them into the rig file."""
+    settings = odrivetool_settings(listen(FACTORY, 0.3)["configure"])
     assert settings == dict(CONFIGURED.driver.odrive_config.declared)  # examples/odrive.toml is that configuration
     rig = rig_from_dict({"driver": {"profile": "odrive", "node_id": 3, "velocity_limit_turns_s": 10.0, "odrive_config": settings},
                          "mounting": KT, "firmware": {"torque_limit_nm": 10.0}})
@@ -353,6 +387,7 @@ def sim(firmware: str, **drive) -> SimODrive:
     from hal.drivers.odrive_config import PROPERTIES
 
     props = PROPERTIES[firmware]
+    drive = {"baud_rate": 1_000_000, "node_id": 3} | drive  # on the bus: the rest as given, else factory
     cfg = ODriveConfig(firmware, tuple((props[k].path, v) for k, v in drive.items()))
     return SimODrive(SimODriveConfig(cfg, CONFIGURED.mounting), codec_for(DriverSetup("odrive", 3, firmware=firmware)))
 
@@ -362,6 +397,10 @@ def test_a_factory_drive_starts_idle_in_position_control_at_the_factory_rates():
         d = sim(v)
         assert d.axis_state == d.IDLE and d.control_mode == d.POSITION and not d.enabled
         assert d.cycles_s == {"Heartbeat": 0.1, "Get_Encoder_Estimates": 0.01, "Get_Iq": None} and d.tx == ("Heartbeat", "Get_Encoder_Estimates")
+        silent = SimODrive(SimODriveConfig(ODriveConfig(v), CONFIGURED.mounting), codec_for(DriverSetup("odrive", 3, firmware=v)))
+        assert silent.tx == ()  # 250 kbit/s at node 0: nothing on the rig's bus at node 3
+        silent.on_frame("Set_Axis_State", {"Axis_Requested_State": silent.CLOSED_LOOP}, 0.0)
+        assert silent.axis_state == silent.IDLE
 
 
 @pytest.mark.parametrize("firmware,latched_in_idle", [("0.5", True), ("0.6", False)])

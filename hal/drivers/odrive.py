@@ -38,10 +38,10 @@ from .odrive_config import FIRMWARE_VERSIONS, ODriveConfig, odrivetool_line
 
 DBC_FILES = {v: DBC_DIR / f"odrive_cansimple_{v}.dbc" for v in FIRMWARE_VERSIONS}
 STALE_CYCLES = 3  # a cyclic message older than this many of its cycles (plus a tick) is stale
-SLOW_FACTOR = 1.5  # the encoder estimate must come at least every 1.5 ticks
+SLOW_FACTOR = 3.0  # an encoder estimate slower than every 3 ticks on average is a drive set too slow (factory: 10 ms)
 IQ_RATE_MS = 10  # advised Get_Iq cycle: five samples within the default torque_tolerance_s
 WATCHDOG_TICKS = 20  # advised drive watchdog: 20 missed commands (well past scheduling jitter)
-MEASURE_FRAMES = 8  # a message's cycle is measured over its last 8 arrivals
+MEASURE_FRAMES = 32  # a message's cycle is the mean over its last 32 arrivals (real-time jitter and bursts average out)
 
 
 def choices(codec: Codec, message: str, signal: str) -> dict[int, str]:
