@@ -17,7 +17,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from firmware_model import Loop, RealTimeClock, SimulatedClock, State
+from firmware_model import Fault, Loop, RealTimeClock, SimulatedClock, State
 from firmware_model.telemetry import TelemetryStream
 from hal.bus import Port, flush_logger, open_logger
 from hal.firmware_io import FirmwareBus
@@ -96,12 +96,19 @@ def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: flo
     loop = Loop(fw, hw, clock, rig.run.rate_hz, keep=10_000)
 
     refused = [""]
+    latched = [fw.faults]
 
     def after_tick() -> None:
         if stream is not None:
             stream.write(fw.last_record, loop.stats.last())
         if loop.stats.ticks % flush_every == 0:
             flush_logger(port.logger)  # at least once a second of loop time
+        if fw.faults != latched[0]:  # say which fault latched, and the driver's own words for a driver fault
+            new, latched[0] = fw.faults & ~latched[0], fw.faults
+            if new:
+                detail = hw.driver.problem(clock.now()) if new & Fault.DRIVER_FAULT else ""
+                print(f"flexrig firmware: fault: {'|'.join(f.name for f in Fault if f and f in new)}" + (f" ({detail})" if detail else ""),
+                      file=sys.stderr, flush=True)
         if fw.refusal != refused[0]:  # say why an arm request was refused, once per new reason
             refused[0] = fw.refusal
             if fw.refusal:

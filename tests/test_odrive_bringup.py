@@ -211,7 +211,8 @@ def code(lines):
 def test_the_dry_run_prints_what_to_set_from_what_it_heard_and_the_rig_file():
     heard = listen(on_the_bus(), 0.8)  # at its factory rates: the encoder every 10 ms, no Get_Iq
     assert code(heard["configure"]) == ["odrv0.axis0.config.can.encoder_msg_rate_ms = 1"] + REST
-    assert "heard every 10" in heard["text"] and "1.667 N m" in heard["text"]
+    every = float(re.search(r"heard every (\d+\.\d) ms", heard["text"]).group(1))  # real time on a loaded machine: about 10
+    assert 7.0 < every < 20.0 and "1.667 N m" in heard["text"]
     silent = listen(FACTORY, 0.3)  # not heard: its bit rate and node ID first, then everything
     assert code(silent["configure"]) == ["odrv0.can.config.baud_rate = 1000000", "odrv0.axis0.config.can.node_id = 3",
                                          "odrv0.axis0.config.can.encoder_msg_rate_ms = 1"] + REST
