@@ -1,7 +1,7 @@
 """Driver profiles: the firmware's joint feedback and torque through a motor driver's protocol.
 
     flexrig  the rig's own MotorFeedback / TorqueCommand (flexrig.dbc), the default
-    odrive   ODrive CAN Simple (odrive_cansimple.dbc) at a node ID
+    odrive   ODrive CAN Simple (odrive_cansimple_0.5.dbc or _0.6.dbc, by firmware version) at a node ID
 
 A third (say CiA 402 through the `canopen` library) is one module with a DriverProfile subclass
 and one DBC or object dictionary, added to PROFILES; firmware_model does not change."""
