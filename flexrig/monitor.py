@@ -62,9 +62,7 @@ class Monitor:
         return n
 
     def take(self, m: can.Message) -> None:
-        if m.is_error_frame or m.is_remote_frame:
-            return
-        d = self.rx.decode(m.arbitration_id, bytes(m.data), m.is_extended_id)
+        d = self.rx.decode(m.arbitration_id, bytes(m.data), m.is_extended_id, bool(m.is_fd), m.is_remote_frame, m.is_error_frame)
         if d is Drop.UNKNOWN_ID:
             self.rx.stats.dropped[Drop.UNKNOWN_ID.value] -= 1  # not a drop of the schema's frames
             self.foreign += 1
@@ -87,8 +85,18 @@ class Monitor:
         row = {"t_s": round(t, 6), "fw_state": self.state_names.get(int(st.get("FwState", -1)), ""),
                "faults": "|".join(self.faults(int(st.get("FaultFlags", 0))))}
         for col, (msg, sig) in SOURCES.items():
-            row[col] = float(self.latest[msg][sig]) if msg in self.latest else math.nan
+            row[col] = self._value(msg, sig) if msg in self.latest else math.nan
         return row
+
+    def _value(self, msg: str, sig: str) -> float:
+        """The signal's value; NaN for its NOT_AVAILABLE / OUT_OF_RANGE entries (not numbers)."""
+        v = float(self.latest[msg][sig])
+        s = self.codec.spec(msg)
+        if sig in s.markers:
+            signal = s.message.get_signal_by_name(sig)
+            if signal.conversion.scaled_to_raw(v) in signal.choices:
+                return math.nan
+        return v
 
     def run(self, duration_s: float | None = None, stop=None) -> None:
         """Listen for duration_s of wall time (None: until stop is set and the bus is quiet)."""

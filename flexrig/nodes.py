@@ -27,7 +27,7 @@ from sim_plant.trajectory import METRIC_KEYS, Trajectory, metrics
 from .realtime import describe as describe_privileges
 from .realtime import freeze_heap, realtime_privileges
 from .rigfile import Rig
-from .simrun import check_torque_range, frame_counts, make_firmware, make_rig, rig_node
+from .simrun import frame_counts, make_firmware, make_rig, rig_node
 
 
 class Stop:
@@ -87,7 +87,6 @@ def _maybe_privileged(who: str, realtime: bool, run, *args):
 def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
                       telemetry: str | None, pace_timeout_s: float) -> dict:
     port = _port(bus, rig, "FIRMWARE", log, realtime)
-    check_torque_range(rig, port.codec)
     fw, hw = make_firmware(port, rig)
     fw.record = False  # a process may run for hours: stream telemetry, keep nothing per tick
     clock = RealTimeClock() if realtime else PacedClock(hw, pace_timeout_s)
@@ -96,6 +95,7 @@ def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: flo
     loop = Loop(fw, hw, clock, rig.run.rate_hz, keep=10_000)
 
     refused = [""]
+    told: set = set()
     latched = [fw.faults]
 
     def after_tick() -> None:
@@ -103,17 +103,21 @@ def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: flo
             stream.write(fw.last_record, loop.stats.last())
         if loop.stats.ticks % flush_every == 0:
             flush_logger(port.logger)  # at least once a second of loop time
-        if fw.faults != latched[0]:  # say which fault latched, and the driver's own words for a driver fault
+        if fw.faults != latched[0]:  # a driver fault in the driver's own words (the firmware has none for it)
             new, latched[0] = fw.faults & ~latched[0], fw.faults
-            if new:
-                detail = hw.driver.problem(clock.now()) if new & Fault.DRIVER_FAULT else ""
-                print(f"flexrig firmware: fault: {'|'.join(f.name for f in Fault if f and f in new)}" + (f" ({detail})" if detail else ""),
-                      file=sys.stderr, flush=True)
+            if new & Fault.DRIVER_FAULT:
+                print(f"flexrig firmware: {fw.state.name}: DRIVER_FAULT: {hw.driver.problem(clock.now())}", file=sys.stderr, flush=True)
         if fw.refusal != refused[0]:  # say why an arm request was refused, once per new reason
             refused[0] = fw.refusal
             if fw.refusal:
                 detail = hw.driver.problem(clock.now())
                 print(f"flexrig firmware: arm refused: {fw.refusal}" + (f" ({detail})" if detail else ""), file=sys.stderr, flush=True)
+        if len(fw.fault_reasons) != len(told):  # say why a fault latched, once per fault (until a reset clears them)
+            told.intersection_update(fw.fault_reasons)
+            for flag, why in fw.fault_reasons.items():
+                if flag not in told:
+                    told.add(flag)
+                    print(f"flexrig firmware: {fw.state.name}: {flag.name}: {why}", file=sys.stderr, flush=True)
 
     loop.after_tick = after_tick
     stop = Stop()
@@ -135,7 +139,8 @@ def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: flo
         stop.restore()
         if stream is not None:
             stream.close()
-    return {"final_state": fw.state.name, "faults": int(fw.faults), "ticks": loop.stats.ticks, "overruns": loop.stats.overruns,
+    return {"final_state": fw.state.name, "faults": int(fw.faults), "fault_reasons": {f.name: w for f, w in fw.fault_reasons.items()},
+            "ticks": loop.stats.ticks, "overruns": loop.stats.overruns,
             "theta_rad": th if math.isfinite(th := fw.status().theta_rad) else None, **frame_counts({"firmware": port})}
 
 

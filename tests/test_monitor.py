@@ -129,11 +129,13 @@ def test_monitor_command_headless_beside_the_rig_and_firmware_processes(remote_b
     running = [r for r in rows if r["fw_state"] == "RUNNING"]
     assert len(running) > 100
     telemetry = list(csv.DictReader(open(tel)))
+    codec = Codec()
+    res = {"hub_angle_rad": codec.resolution("FwStatus", "HubAngleFw"), "torque_nm": codec.resolution("FwTelemetry", "TorqueFw")}
     # every RUNNING row the monitor saw is a tick of the firmware's own telemetry, to the DBC's resolution
     tel_theta = np.array([float(t["theta_rad"]) for t in telemetry if t["state"] == "3"])
     tel_tau = np.array([float(t["tau_nm"]) for t in telemetry if t["state"] == "3"])
     for r in running:  # (the two clocks differ across processes: match by value, both signals at once)
-        near = (np.abs(tel_theta - float(r["hub_angle_rad"])) <= 5e-5 + 1e-12) & (np.abs(tel_tau - float(r["torque_nm"])) <= 5e-4 + 1e-12)
+        near = (np.abs(tel_theta - float(r["hub_angle_rad"])) <= res["hub_angle_rad"] / 2 + 1e-12) & (np.abs(tel_tau - float(r["torque_nm"])) <= res["torque_nm"] / 2 + 1e-12)
         assert near.any(), r
     assert abs(float(running[-1]["hub_angle_rad"]) - 0.5) < 0.01 and float(running[-1]["setpoint_rad"]) == 0.5
     assert "Heartbeat: axis state" in mon_out and "drops 0" in mon_out
