@@ -93,7 +93,7 @@ def test_sim_through_the_odrive_profile_end_to_end(tmp_path):
     s = json.loads(r.stdout)
     assert s["final_state"] == "RUNNING" and s["frames_dropped"] == 0 and abs(s["final_theta_error"]) < 0.01
     # at the drive's configured rates (encoder 1 ms, Get_Iq 10 ms, heartbeat 100 ms) and ODrive's DLC 8
-    # commands: 53.5 % of 1 Mbit/s (README), over the flexrig bus's 47 %
+    # commands: 53.6 % of 1 Mbit/s (README), over the flexrig bus's 47 %
     assert 53.0 < s["bus_load_pct"] < 54.0
     log = (tmp_path / "can.log").read_text()
     assert " can0 06E#" in log and " can0 069#" in log  # Set_Input_Torque and Get_Encoder_Estimates at node 3
