@@ -214,6 +214,7 @@ def cmd_sim(a) -> int:
                     exclude=profile_class(rig.driver.profile).replaces, cycles=run.loop.hardware.driver.cycle_overrides())
     summ.update(faults={"injected": [i.as_dict() for i in injections], "detected": fault_timeline(run.firmware),
                         "reasons": {f.name: w for f, w in run.firmware.fault_reasons.items()}})
+    summ.update(arm_refused=run.firmware.refusal or None, driver_problem=run.loop.hardware.driver.problem(run.rig.t) or None)
     summ.update(final_state=run.firmware.state.name, bitrate=getattr(a, "bitrate", None) or rig.bus.bitrate,
                 bus_load_pct=round(load["percent"], 2), wall_s=round(run.wall_s, 3), out_dir=str(out))
     write_outputs(out, run, summ)
