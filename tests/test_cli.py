@@ -96,6 +96,8 @@ def test_sim_through_the_odrive_profile_end_to_end(tmp_path):
     # commands: 53.6 % of 1 Mbit/s (README), over the flexrig bus's 47 %
     assert 53.0 < s["bus_load_pct"] < 54.0
     assert s["arm_refused"] is None and s["driver_problem"] is None
+    log = (tmp_path / "can.log").read_text()
+    assert " can0 06E#" in log and " can0 069#" in log  # Set_Input_Torque and Get_Encoder_Estimates at node 3
 
 
 def test_sim_with_a_factory_fresh_odrive_says_why_it_never_armed(tmp_path):
@@ -105,8 +107,6 @@ def test_sim_with_a_factory_fresh_odrive_says_why_it_never_armed(tmp_path):
     s = json.loads(r.stdout)
     assert s["final_state"] == "IDLE" and "DRIVER_FAULT" in s["arm_refused"]
     assert s["driver_problem"].startswith("no Heartbeat from ODrive node 3") and "can.config.baud_rate" in s["driver_problem"]
-    log = (tmp_path / "can.log").read_text()
-    assert " can0 06E#" in log and " can0 069#" in log  # Set_Input_Torque and Get_Encoder_Estimates at node 3
 
 
 def test_dry_run_on_an_empty_bus_reports_every_device_missing_and_exits_1():
