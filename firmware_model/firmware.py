@@ -71,6 +71,7 @@ class Status:
     active_channels: int  # bit mask
     zero_state: ZeroState = ZeroState.NONE
     zero_offsets: tuple[float, ...] = ()  # each channel's offset removed since the last tare (f units)
+    setpoint_rad: float = math.nan  # theta_f now
 
 
 class CommandResult(IntEnum):
@@ -267,6 +268,7 @@ class Firmware:
             active_channels=sum(1 << i for i, c in enumerate(self.gains.channels) if c.kf > 0 and self.ch_active[i]),
             zero_state=self.zeroing.state,
             zero_offsets=self.zeroing.offsets,
+            setpoint_rad=self.theta_f,
         )
 
     def note_overruns(self, consecutive: int) -> None:

@@ -13,7 +13,7 @@ from .bus import Port, Schedule
 from .drivers import DriverProfile, DriverSetup, FlexrigDriver
 from .ports import ChannelSource, SensorPort
 
-STATUS_MESSAGES = ["FwStatus", "FwTelemetry", "FwAccum", "FwZero"]
+STATUS_MESSAGES = ["FwStatus", "FwSetpoint", "FwTelemetry", "FwAccum", "FwZero"]  # a tick's FwTelemetry comes last but FwAccum (and the slow FwZero): the live view takes a row on it
 
 
 class FirmwareBus:
@@ -114,5 +114,7 @@ def status_values(name: str, st: Status) -> dict[str, float]:
     if name == "FwZero":
         off = list(st.zero_offsets[:3]) + [math.nan] * (3 - min(3, len(st.zero_offsets)))
         return {"ZeroState": int(st.zero_state), **{f"ZeroOffset{i}": o for i, o in enumerate(off)}}
+    if name == "FwSetpoint":
+        return {"SetpointFw": st.setpoint_rad}
     acc = list(st.integrals[:3]) + [math.nan] * (3 - min(3, len(st.integrals)))  # a channel not fitted: not available
     return {f"Accum{i}": a for i, a in enumerate(acc)}

@@ -1,7 +1,7 @@
 """Driver profiles: the firmware's joint feedback and torque through a motor driver's protocol.
 
     flexrig  the rig's own MotorFeedback / TorqueCommand (flexrig.dbc), the default
-    odrive   ODrive CAN Simple (odrive_cansimple.dbc) at a node ID
+    odrive   ODrive CAN Simple (odrive_cansimple_0.5.dbc or _0.6.dbc, by firmware version) at a node ID
 
 A third (say CiA 402 through the `canopen` library) is one module with a DriverProfile subclass
 and one DBC or object dictionary, added to PROFILES; firmware_model does not change."""
@@ -30,7 +30,7 @@ def codec_for(setup: DriverSetup) -> Codec:
     cls = profile_class(setup.profile)
     extra = cls.dbc(setup)
     try:
-        codec = Codec(DEFAULT_DBC, extra)
+        codec = Codec(DEFAULT_DBC, extra, drop=cls.replaces)  # the replaced messages are not on its bus
     except ValueError as e:
         raise DriverSetupError(f"driver {setup.profile} at node_id {setup.node_id}: {e}") from None
     cls.check(setup, codec)
