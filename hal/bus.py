@@ -7,6 +7,7 @@ python-can logger (candump -L `.log`, `.blf`, `.asc`, ... by file extension)."""
 from __future__ import annotations
 
 import argparse
+import errno
 import time
 import can
 import can.cli
@@ -33,7 +34,23 @@ def open_bus(namespace: argparse.Namespace | None = None, **kwargs) -> can.BusAB
     except (argparse.ArgumentError, can.CanError, OSError, ValueError, ImportError, TypeError) as e:
         cause = e.__cause__ or e
         where = {k: getattr(namespace, k) for k in ("interface", "channel", "bitrate") if namespace is not None and k in namespace} or kwargs
-        raise BusError(f"cannot open CAN bus {where}: {type(cause).__name__}: {cause}") from None
+        raise BusError(f"cannot open CAN bus{f' {where}' if where else ''}: {_explain(cause, where)}") from None
+
+
+def _explain(cause: BaseException, where: dict) -> str:
+    """python-can's error, with what it means where the usual answer is not obvious from it."""
+    errno_ = getattr(cause, "errno", None)
+    if errno_ == errno.EAFNOSUPPORT and where.get("interface") == "socketcan":
+        return (f"this kernel has no SocketCAN ({cause}); without CAN, run python-can-remote's server on loopback "
+                "(python -m can_remote -i virtual -c rig -H 127.0.0.1, then -i remote -c ws://127.0.0.1:54701/) "
+                "or the vcan VM (tools/vcan_vm.py), as the README shows")
+    if errno_ == errno.ENODEV and where.get("interface") == "socketcan":
+        return (f"no CAN interface {where.get('channel')!r} ({cause}); for a virtual one: "
+                f"ip link add dev {where.get('channel')} type vcan && ip link set up {where.get('channel')}")
+    if isinstance(cause, can.CanInterfaceNotImplementedError) and not where.get("interface") and '"None"' in str(cause):
+        return ("no CAN interface given: use -i/--interface and -c/--channel (e.g. -i virtual -c test, -i socketcan -c vcan0), "
+                "or set CAN_INTERFACE and CAN_CHANNEL, or python-can's config file (~/can.conf)")
+    return f"{type(cause).__name__}: {cause}"
 
 
 def open_logger(path: str) -> can.Listener:
