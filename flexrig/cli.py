@@ -1,56 +1,56 @@
-"""`flexrig` console script.  Bad input: one line on stderr, exit code 2; never a traceback."""
+"""`flexrig` console script.  Bad input: one line on stderr, exit code 2; never a traceback.
+
+Only the standard library is imported here at load time: the project's modules (numpy, scipy,
+cantools, python-can behind them) are imported inside main's protected region, so a Ctrl-C or
+SIGTERM at any moment, the first half second included, ends in one line and 130 / 143."""
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import signal
 import sys
 from pathlib import Path
 
-from firmware_model import Channel, ConfigError, Gains
-from hal.bus import BusError, add_bus_arguments, open_bus
-from hal.drivers import PROFILES, DriverSetupError
-from sim_plant import BeamParams, ParameterError
-from sim_plant.injection import KINDS, InjectionError, parse_injection
-
-from .rigfile import RigFileError
-from .sweep import SweepError
+from .errors import Interrupted, UsageError
 
 EXIT_USAGE = 2
 
 
-class UsageError(Exception):
-    """A command-line value is wrong; the message is one sentence."""
-
-
 class Parser(argparse.ArgumentParser):
     def error(self, message: str):  # one line, not argparse's usage block
+        if message.endswith("expected one argument"):  # (argparse takes a value such as -1:1 for an option)
+            message += " (a value that starts with '-' goes with '=', e.g. --tip-mass=-1:1)"
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
 
 
-def finite_float(text: str) -> float:
+def number(text: str) -> float:
+    """A number as typed; what it may be (finite, positive, in a range) is the config's to say."""
     try:
-        v = float(text)
+        return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
-    return v
+
+
+def integer(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
 
 
 def positive_float(text: str) -> float:
-    v = finite_float(text)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+    """For the command line's own values (timeouts, listening times), which no config holds."""
+    v = number(text)
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
     return v
 
 
 def count(lo: int, hi: int):
+    """For the command line's own integers (worker processes, seeds)."""
     def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        v = integer(text)
         if not lo <= v <= hi:
             raise argparse.ArgumentTypeError(f"must be in [{lo}, {hi}], got {v}")
         return v
@@ -58,38 +58,50 @@ def count(lo: int, hi: int):
     return parse
 
 
-def channel_spec(text: str) -> Channel:
+def channel_spec(text: str):
     """KIND:X:KF, e.g. strain:0:500 or acceleration:1.0:2."""
+    from firmware_model import Channel, ConfigError
+
     parts = text.split(":")
     if len(parts) != 3:
         raise argparse.ArgumentTypeError(f"channel must be KIND:LOCATION_M:KF, got {text!r}")
     try:
-        return Channel(parts[0], finite_float(parts[1]), finite_float(parts[2]))
+        return Channel(parts[0], number(parts[1]), number(parts[2]))
     except (ConfigError, argparse.ArgumentTypeError) as e:
         raise argparse.ArgumentTypeError(f"channel {text!r}: {e}") from None
 
 
 def add_plant_options(p: argparse.ArgumentParser, overrides: bool = False) -> None:
     """Plant options; with overrides, unset options keep the rig file's values (default None)."""
+    from sim_plant import BeamParams
+
     d = BeamParams()
     g = p.add_argument_group("plant (defaults: the paper's Section IV)")
     if overrides:
         d = None
     g.add_argument("--model", choices=["amm", "fem"], default=None if overrides else "amm", help="assumed modes or finite elements")
-    g.add_argument("--modes", type=count(1, 30), default=None if overrides else 4, help="assumed modes (default 4)")
-    g.add_argument("--elements", type=count(1, 400), default=None, help="finite elements (default max(2*modes, 8))")
-    g.add_argument("--length", type=finite_float, default=d and d.length_m, help="L in m")
-    g.add_argument("--EI", type=finite_float, default=d and d.flexural_rigidity_nm2, help="EI in N m^2")
-    g.add_argument("--rho", type=finite_float, default=d and d.linear_density_kg_per_m, help="rho in kg/m")
-    g.add_argument("--hub-inertia", type=finite_float, default=d and d.hub_inertia_kgm2, help="I_h in kg m^2")
-    g.add_argument("--tip-mass", type=finite_float, default=d and d.tip_mass_kg, help="M_t in kg")
-    g.add_argument("--damping", type=finite_float, default=d and d.damping_ratio, help="modal damping ratio")
+    g.add_argument("--modes", type=integer, default=None if overrides else 4, help="assumed modes (default 4)")
+    g.add_argument("--elements", type=integer, default=None, help="finite elements (default max(2*modes, 8))")
+    g.add_argument("--length", type=number, default=d and d.length_m, help="L in m")
+    g.add_argument("--EI", type=number, default=d and d.flexural_rigidity_nm2, help="EI in N m^2")
+    g.add_argument("--rho", type=number, default=d and d.linear_density_kg_per_m, help="rho in kg/m")
+    g.add_argument("--hub-inertia", type=number, default=d and d.hub_inertia_kgm2, help="I_h in kg m^2")
+    g.add_argument("--tip-mass", type=number, default=d and d.tip_mass_kg, help="M_t in kg")
+    g.add_argument("--damping", type=number, default=d and d.damping_ratio, help="modal damping ratio")
+
+
+def check_model(kind: str, modes: int, elements: int | None) -> None:
+    """The model options, by the rig file's own rules (sim_plant.ModelConfig)."""
+    from sim_plant import ModelConfig
+
+    ModelConfig(kind, modes, ModelConfig.elements if elements is None else elements)
 
 
 def plant_from_args(a):
-    from sim_plant import build_model
+    from sim_plant import BeamParams, build_model
 
     params = BeamParams(a.length, a.EI, a.rho, a.hub_inertia, a.tip_mass, a.damping)
+    check_model(a.model, a.modes, a.elements)
     return build_model(params, a.model, a.modes, a.elements)
 
 
@@ -109,9 +121,16 @@ def cmd_modes(a) -> int:
 
 # ---- paper ---------------------------------------------------------------------------------
 def cmd_paper(a) -> int:
-    from sim_plant.paper import format_table, run_study
+    from sim_plant.paper import format_table, run_all, write_study
+    from sim_plant.trajectory import metrics
 
-    table = run_study(Path(a.out), workers=a.workers)
+    from .outputs import output_dir, writing
+
+    out = output_dir(a.out, "--out")
+    trs = run_all(a.workers)
+    table = {name: metrics(tr) for name, tr in trs.items()}
+    with writing(out, "the figures and metrics.json"):
+        write_study(out, trs, table)
     print(format_table(table))
     print(f"wrote {a.out}/metrics.json and {a.out}/fig2.png .. fig8.png")
     return 0
@@ -121,6 +140,8 @@ def cmd_paper(a) -> int:
 def rig_from_args(a):
     """The rig file (or the defaults) with the command-line overrides applied."""
     from dataclasses import replace
+
+    from firmware_model import Channel, Gains
 
     from .rigfile import load_rig, validate
 
@@ -162,6 +183,8 @@ def print_summary(summ: dict, as_json: bool) -> None:
 
 
 def cmd_sim(a) -> int:
+    from sim_plant.injection import parse_injection
+
     from .simrun import make_model
 
     rig = rig_from_args(a)
@@ -198,10 +221,10 @@ def cmd_sim(a) -> int:
     from hal.bus import open_bus
     from hal.busload import bus_load
 
+    from .outputs import output_dir, writing
     from .simrun import fault_timeline, frame_counts, progress_bar, run_embedded, summary, write_outputs
 
-    out = Path(a.out) if a.out else fresh_out_dir()
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(a.out or fresh_out_dir(), "--out")
     factory = None
     if getattr(a, "interface", None) is not None:
         open_bus(a).shutdown()  # fail early with one line if the bus cannot be opened
@@ -217,7 +240,8 @@ def cmd_sim(a) -> int:
                         "reasons": {f.name: w for f, w in run.firmware.fault_reasons.items()}})
     summ.update(final_state=run.firmware.state.name, bitrate=getattr(a, "bitrate", None) or rig.bus.bitrate,
                 bus_load_pct=round(load["percent"], 2), wall_s=round(run.wall_s, 3), out_dir=str(out))
-    write_outputs(out, run, summ)
+    with writing(out, "the run's summary, telemetry and plot"):
+        write_outputs(out, run, summ)
     print_summary(summ, a.json)
     return 0
 
@@ -266,15 +290,43 @@ def apply_torque_cap(rig, cap: float | None):
     never raise it."""
     from dataclasses import replace
 
+    from firmware_model import ConfigError
+
     if cap is None:
         return rig
     lim = rig.firmware.limits.torque_limit_nm
     if lim is not None and cap > lim:
         raise UsageError(f"--torque-cap {cap} N m is above the configured torque_limit_nm {lim} N m; it can only lower it")
-    return replace(rig, firmware=replace(rig.firmware, limits=replace(rig.firmware.limits, torque_limit_nm=cap)))
+    try:
+        limits = replace(rig.firmware.limits, torque_limit_nm=cap)
+    except ConfigError as e:
+        raise UsageError(f"--torque-cap: {e}") from None
+    return replace(rig, firmware=replace(rig.firmware, limits=limits))
+
+
+def check_node_outputs(a) -> None:
+    """--log, --summary, --telemetry: writable (and a log format python-can writes), before the bus opens."""
+    from .outputs import log_file, output_file
+
+    if a.log:
+        log_file(a.log, "--log")
+    for option in ("summary", "telemetry"):
+        if getattr(a, option, None):
+            output_file(getattr(a, option), f"--{option}")
+
+
+def report_node(out: dict) -> int:
+    """Print a node's summary; a node stopped by a signal still prints it, then ends as interrupted."""
+    print(json.dumps(out), flush=True)
+    if out.get("stopped_by"):
+        raise Interrupted(signal.Signals[out["stopped_by"]])
+    return 0
 
 
 def cmd_rig(a) -> int:
+    from hal.bus import open_bus
+    from sim_plant.injection import parse_injection
+
     from .nodes import run_rig_process
     from .rigfile import load_rig
 
@@ -282,20 +334,23 @@ def cmd_rig(a) -> int:
     injections = tuple(parse_injection(f) for f in a.fault)
     if any(i.kind == "estop" for i in injections):
         raise UsageError("the E-stop is the operator's: use `flexrig ctl estop` (or `flexrig sim --fault estop@S`)")
+    check_node_outputs(a)
     bus = open_bus(a)
     try:
         out = run_rig_process(rig, bus, a.realtime, a.duration, a.log, a.summary, a.idle_exit, injections)
     finally:
         bus.shutdown()
-    print(json.dumps(out))
-    return 0
+    return report_node(out)
 
 
 def cmd_firmware(a) -> int:
+    from hal.bus import open_bus
+
     from .nodes import dry_run, run_firmware_process
     from .rigfile import load_rig
 
     rig = apply_torque_cap(load_rig(a.rig, driver_overrides(a), deploy=True), a.torque_cap)
+    check_node_outputs(a)
     bus = open_bus(a)
     try:
         if a.dry_run:
@@ -305,12 +360,15 @@ def cmd_firmware(a) -> int:
         out = run_firmware_process(rig, bus, a.realtime, a.duration, a.log, a.telemetry)
     finally:
         bus.shutdown()
-    print(json.dumps(out))
-    return 0
+    return report_node(out)
 
 
 def cmd_ctl(a) -> int:
-    from .ctl import CtlTimeout, Operator, describe
+    from hal.bus import open_bus
+    from hal.codec import Codec
+
+    from .ctl import CtlTimeout, Operator, check_gains, check_setpoint, describe
+    from .rigfile import load_rig
 
     if a.action == "setpoint" and a.value is None:
         raise UsageError("setpoint needs a value in rad, e.g. `flexrig ctl setpoint 0.5`")
@@ -320,10 +378,16 @@ def cmd_ctl(a) -> int:
         raise UsageError("gains needs --kp, --kv and one --kf per channel, e.g. `flexrig ctl gains --kp 14.58 --kv 5.83 --kf 500`")
     if a.action != "gains" and (a.kp is not None or a.kv is not None or a.kf):
         raise UsageError("--kp, --kv and --kf go with `flexrig ctl gains`")
-    if a.kf and len(a.kf) > 3:
-        raise UsageError("GainConfig carries at most 3 channel gains (--kf given 4 or more times)")
+    # Refused here, before anything is sent, by the firmware's own rules and the DBC's ranges (the
+    # firmware checks again what it receives); the rig file, when given, adds its joint limits and channels.
+    rig = load_rig(a.rig) if a.rig else None
+    codec = Codec()
+    if a.action == "gains":
+        check_gains(codec, a.kp, a.kv, a.kf, rig.firmware.gains.channels if rig else None)
+    if a.action == "setpoint":
+        check_setpoint(codec, a.value, rig.firmware.limits if rig else None)
     bus = open_bus(a)
-    op = Operator(bus)
+    op = Operator(bus, codec)
     try:
         if a.action == "estop":
             latest = op.estop(a.timeout)
@@ -345,22 +409,32 @@ def cmd_ctl(a) -> int:
         return 1
     return 0
 
-def cmd_sweep(a) -> int:
-    from .simrun import progress_bar
-    from .sweep import AXES, build_cases, plot, run_cases, write_table
 
-    specs = {k: getattr(a, k) for k in AXES if getattr(a, k, None) is not None}
-    cases, rows = build_cases(specs, a.random, a.seed)
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
+def cmd_sweep(a) -> int:
     import time as _t
 
-    t0 = _t.perf_counter()
-    results = run_cases(cases, a.duration, a.model, a.modes, a.workers, a.dask, progress=None if a.json else progress_bar())
-    wall = _t.perf_counter() - t0
+    from .outputs import output_dir, writing
+    from .simrun import progress_bar
+    from .sweep import AXES, build_cases, check_durations, check_format, dask_client, plot, run_cases, write_table
+
+    check_model(a.model, a.modes, None)
+    specs = {k: getattr(a, k) for k in AXES if getattr(a, k, None) is not None}
+    cases, rows = build_cases(specs, a.random, a.seed)
+    check_durations(cases, a.duration)
+    check_format(a.format)
+    out = output_dir(a.out, "--out")
+    client = dask_client(a.dask) if a.dask else None  # connects now: an unreachable scheduler fails before any work
+    try:
+        t0 = _t.perf_counter()
+        results = run_cases(cases, a.duration, a.model, a.modes, a.workers, client=client, progress=None if a.json else progress_bar())
+        wall = _t.perf_counter() - t0
+    finally:
+        if client is not None:
+            client.close()
     table = out / f"sweep.{a.format}"
-    write_table(table, rows, results)
-    plot(out / "sweep.png", rows, results)
+    with writing(out, "the sweep's table and plot"):
+        write_table(table, rows, results)
+        plot(out / "sweep.png", rows, results)
     ticks = sum(int(round(a.duration * c.rate_hz)) for c in cases)
     summ = {"cases": len(cases), "wall_s": round(wall, 3), "case_ticks_per_s": ticks / wall, "table": str(table)}
     print(json.dumps(summ) if a.json else "\n".join(f"{k:18s} {v}" for k, v in summ.items()))
@@ -375,18 +449,25 @@ def cmd_bench(a) -> int:
 
 def add_node_parser(sub, name: str, help_: str, realtime_help: str, duration_help: str) -> Parser:
     """The options `flexrig rig` and `flexrig firmware` share: rig file, timing, log, bus."""
+    from hal.bus import add_bus_arguments
+    from hal.drivers import PROFILES
+
     p = sub.add_parser(name, help=help_)
     p.add_argument("--rig", help="rig file (TOML)")
     p.add_argument("--realtime", action="store_true", help=realtime_help)
     p.add_argument("--duration", type=positive_float, help=duration_help)
     p.add_argument("--log", help="log file (.log candump, .blf, .asc, ...)")
     p.add_argument("--driver", choices=sorted(PROFILES), help="motor driver protocol (default: the rig file's, else flexrig)")
-    p.add_argument("--node-id", type=count(0, 62), help="the driver's CAN node ID (odrive; default 3)")
+    p.add_argument("--node-id", type=integer, help="the driver's CAN node ID (odrive; default 3)")
     add_bus_arguments(p)
     return p
 
 
 def build_parser() -> Parser:
+    from hal.bus import add_bus_arguments
+    from hal.drivers import PROFILES
+    from sim_plant.injection import KINDS
+
     p = Parser(prog="flexrig", description="Strain-feedback control of a flexible arm: plant, firmware, CAN rig.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
 
@@ -408,18 +489,18 @@ def build_parser() -> Parser:
                         f"from {COMPILED_MIN_TICKS} ticks when numba is installed")
     s.add_argument("--rig", help="rig file (TOML); default: the paper's kf = 500 case")
     s.add_argument("--out", help="output folder (default: a fresh sim-out-* folder here)")
-    s.add_argument("--kp", type=finite_float, help="N m/rad (default 14.58)")
-    s.add_argument("--kv", type=finite_float, help="N m s/rad (default 5.83)")
-    s.add_argument("--kf", type=finite_float, help="base-strain gain, N m^3/rad (default 500)")
-    s.add_argument("--x-s", type=finite_float, help="strain gauge location in m (default 0)")
+    s.add_argument("--kp", type=number, help="N m/rad (default 14.58)")
+    s.add_argument("--kv", type=number, help="N m s/rad (default 5.83)")
+    s.add_argument("--kf", type=number, help="base-strain gain, N m^3/rad (default 500)")
+    s.add_argument("--x-s", type=number, help="strain gauge location in m (default 0)")
     s.add_argument("--feedback", type=channel_spec, action="append", help="feedback channel KIND:X:KF (repeatable; replaces --kf)")
-    s.add_argument("--theta-f", type=finite_float, help="setpoint in rad (default 0.5)")
-    s.add_argument("--rate", type=finite_float, help="loop rate in Hz (default 1000)")
+    s.add_argument("--theta-f", type=number, help="setpoint in rad (default 0.5)")
+    s.add_argument("--rate", type=number, help="loop rate in Hz (default 1000)")
     s.add_argument("--duration", type=positive_float, help="simulated seconds (default 10)")
-    s.add_argument("--torque-limit", type=finite_float, help="N m (default 10)")
+    s.add_argument("--torque-limit", type=number, help="N m (default 10)")
     s.add_argument("--accumulation", choices=["increment", "rectangular"])
     s.add_argument("--driver", choices=sorted(PROFILES), help="motor driver protocol of the simulated rig (default flexrig)")
-    s.add_argument("--node-id", type=count(0, 62), help="the driver's CAN node ID (odrive; default 3)")
+    s.add_argument("--node-id", type=integer, help="the driver's CAN node ID (odrive; default 3)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.add_argument("--fault", action="append", default=[], metavar="KIND@S[:D]",
                    help="inject a fault at S seconds (for D seconds); repeatable. KIND: " + ", ".join(sorted(KINDS)))
@@ -450,11 +531,11 @@ def build_parser() -> Parser:
                        ("length", "L, m"), ("EI", "EI, N m^2"), ("rho", "rho, kg/m"), ("hub-inertia", "I_h, kg m^2"),
                        ("tip-mass", "M_t, kg"), ("damping", "modal damping ratio")):
         w.add_argument(f"--{opt}", metavar="SPEC", help=f"{help_}: value, LO:HI:N grid, or LO:HI with --random")
-    w.add_argument("--random", type=count(1, 10_000_000), help="draw this many random cases from the LO:HI ranges")
+    w.add_argument("--random", type=integer, help="draw this many random cases from the LO:HI ranges")
     w.add_argument("--seed", type=count(0, 2**31), default=0)
     w.add_argument("--duration", type=positive_float, default=10.0, help="simulated seconds per case")
     w.add_argument("--model", choices=["amm", "fem"], default="amm")
-    w.add_argument("--modes", type=count(1, 30), default=4)
+    w.add_argument("--modes", type=integer, default=4, help="assumed modes (default 4)")
     w.add_argument("--workers", type=count(1, 256), default=2, help="local processes (default 2)")
     w.add_argument("--dask", metavar="ADDRESS", help="send chunks to this Dask scheduler, e.g. tcp://127.0.0.1:8786")
     w.add_argument("--format", choices=["csv", "parquet"], default="csv")
@@ -469,29 +550,71 @@ def build_parser() -> Parser:
 
     c = sub.add_parser("ctl", help="operator host: arm, disarm, setpoint X, estop, reset, status, gains")
     c.add_argument("action", choices=["arm", "disarm", "setpoint", "estop", "reset", "status", "gains"])
-    c.add_argument("value", nargs="?", type=finite_float, help="setpoint in rad")
-    c.add_argument("--kp", type=finite_float, help="gains: N m/rad")
-    c.add_argument("--kv", type=finite_float, help="gains: N m s/rad")
-    c.add_argument("--kf", type=finite_float, action="append", help="gains: one per channel, in channel order (IDLE only)")
+    c.add_argument("value", nargs="?", type=number, help="setpoint in rad")
+    c.add_argument("--kp", type=number, help="gains: N m/rad")
+    c.add_argument("--kv", type=number, help="gains: N m s/rad")
+    c.add_argument("--kf", type=number, action="append", help="gains: one per channel, in channel order (IDLE only)")
     c.add_argument("--timeout", type=positive_float, default=3.0, help="seconds to wait for the firmware")
+    c.add_argument("--rig", help="rig file (TOML): check setpoints against its joint limits and gains against its channels before sending")
     c.add_argument("--json", action="store_true")
     add_bus_arguments(c)
     c.set_defaults(func=cmd_ctl)
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    import logging
+_signalled: list[int] = []
 
-    # python-can reports optional-backend import problems as warnings; our own error line says it.
-    logging.getLogger("can").setLevel(logging.ERROR)
-    parser = build_parser()
-    a = parser.parse_args(argv)
+
+def _interrupt(signum, frame) -> None:
+    """SIGINT/SIGTERM: unwind (every `finally` closes its files, buses and worker pools); a
+    repeat while unwinding is ignored, so the cleanup finishes."""
+    if _signalled:
+        return
+    _signalled.append(signum)
+    raise Interrupted(signum)
+
+
+def _usage_errors() -> tuple[type[BaseException], ...]:
+    """Every exception that means bad input (one line, exit 2); importing them loads the project."""
+    from firmware_model import ConfigError
+    from hal.bus import BusError
+    from hal.codec import CodecError
+    from hal.drivers import DriverSetupError
+    from sim_plant import ParameterError
+    from sim_plant.injection import InjectionError
+
+    from .rigfile import RigFileError
+    from .sweep import SweepError
+
+    return (UsageError, ConfigError, ParameterError, RigFileError, BusError, InjectionError, SweepError, DriverSetupError, CodecError)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Exit codes: 0 done, 1 refused (ctl: the firmware rejected the request; firmware --dry-run:
+    not ready to arm), 2 bad input, 3 no answer (ctl), 130 SIGINT, 143 SIGTERM."""
+    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    _signalled.clear()
+    prog = "flexrig"
+    usage_errors: tuple = ()
     try:
+        import logging
+
+        # python-can reports optional-backend import problems as warnings; our own error line says it.
+        logging.getLogger("can").setLevel(logging.ERROR)
+        usage_errors = _usage_errors()
+        a = build_parser().parse_args(argv)
+        prog = f"flexrig {a.command}"
         return a.func(a)
-    except (UsageError, ConfigError, ParameterError, RigFileError, BusError, InjectionError, SweepError, DriverSetupError) as e:
-        print(f"flexrig {a.command}: error: {e}", file=sys.stderr)
+    except KeyboardInterrupt as e:
+        signum = e.signum if isinstance(e, Interrupted) else signal.SIGINT
+        print(f"{prog}: interrupted by {signal.Signals(signum).name}", file=sys.stderr)
+        return 128 + signum
+    except usage_errors as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print(f"flexrig {a.command}: interrupted", file=sys.stderr)
-        return 130
+    except MemoryError:
+        print(f"{prog}: error: not enough memory for this run (a shorter duration, a lower rate or fewer cases needs less)", file=sys.stderr)
+        return EXIT_USAGE
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

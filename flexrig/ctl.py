@@ -4,11 +4,16 @@ the firmware's ConfigResult and state."""
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import can
 
+from firmware_model import Channel, Gains, Limits
 from hal.bus import Port
 from hal.codec import Codec
+
+from .errors import UsageError
+from .rigfile import kf_signals
 
 REQUEST_CODES = {"arm": 1, "disarm": 2, "reset": 3, "setpoint": 4}
 STATUS = ("FwStatus", "FwTelemetry", "FwAccum")
@@ -18,9 +23,34 @@ class CtlTimeout(Exception):
     pass
 
 
+def check_gains(codec: Codec, kp: float, kv: float, kf: list[float], channels: tuple[Channel, ...] | None = None) -> None:
+    """Refuse gains the firmware would reject or the frames cannot carry, before anything is sent:
+    the firmware's own rule (Firmware.handle builds a Gains of its channels with these kf; without
+    the rig file the channels' kinds are unknown, and kf's rule does not depend on them), then
+    each value against its signal's DBC range (hal.codec.SignalRangeError)."""
+    slots = kf_signals(codec)
+    if len(kf) > len(slots):
+        raise UsageError(f"the CAN frames carry at most {len(slots)} channel gains ({', '.join('.'.join(x) for x in slots)}); --kf given {len(kf)} times")
+    if channels is not None and len(kf) != len(channels):
+        raise UsageError(f"the rig file's firmware has {len(channels)} channel(s) ({', '.join(f'{c.kind} at {c.location_m:g} m' for c in channels) or 'none'}); "
+                         f"--kf given {len(kf)} time(s): give one per channel")
+    base = channels if channels is not None else tuple(Channel() for _ in kf)
+    Gains(kp, kv, tuple(replace(c, kf=k) for c, k in zip(base, kf)))
+    for (message, signal), v in [(("GainConfig", "Kp"), kp), (("GainConfig", "Kv"), kv), *zip(slots, kf)]:
+        codec.check_range(message, signal, v)
+
+
+def check_setpoint(codec: Codec, theta_f: float, limits: Limits | None = None) -> None:
+    """The firmware's setpoint rule (inside the joint limits, when the rig file gives them), then
+    the DBC range of OperatorCommand.Setpoint."""
+    if limits is not None:
+        limits.check_setpoint(theta_f)
+    codec.check_range("OperatorCommand", "Setpoint", theta_f)
+
+
 class Operator:
-    def __init__(self, bus: can.BusABC):
-        self.codec = Codec()
+    def __init__(self, bus: can.BusABC, codec: Codec | None = None):
+        self.codec = codec or Codec()
         self.port = Port(bus, self.codec, self.codec.messages_for("OPERATOR"))
         self.latest: dict[str, dict] = {}
 

@@ -24,6 +24,7 @@ from hal.firmware_io import FirmwareBus
 from sim_plant.rig import CanRig
 from sim_plant.trajectory import METRIC_KEYS, Trajectory, metrics
 
+from .outputs import writing
 from .realtime import describe as describe_privileges
 from .realtime import freeze_heap, realtime_privileges
 from .rigfile import Rig
@@ -31,14 +32,17 @@ from .simrun import frame_counts, make_firmware, make_rig, rig_node
 
 
 class Stop:
-    """SIGINT/SIGTERM set a flag; the loops check it between ticks and shut down safely."""
+    """SIGINT/SIGTERM set a flag; the loops check it between ticks and shut down safely.  The
+    first signal is kept (`signame`): the command line reports it and ends with 130 / 143."""
 
     def __init__(self):
         self.flag = False
+        self.signame: str | None = None
         self._previous = {sig: signal.signal(sig, self._set) for sig in (signal.SIGINT, signal.SIGTERM)}
 
-    def _set(self, *_):
+    def _set(self, signum, _frame):
         self.flag = True
+        self.signame = self.signame or signal.Signals(signum).name
 
     def restore(self) -> None:
         for sig, handler in self._previous.items():
@@ -136,7 +140,8 @@ def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: flo
             stream.close()
     return {"final_state": fw.state.name, "faults": int(fw.faults), "fault_reasons": {f.name: w for f, w in fw.fault_reasons.items()},
             "ticks": loop.stats.ticks, "overruns": loop.stats.overruns,
-            "theta_rad": th if math.isfinite(th := fw.status().theta_rad) else None, **frame_counts({"firmware": port})}
+            "theta_rad": th if math.isfinite(th := fw.status().theta_rad) else None, **frame_counts({"firmware": port}),
+            "stopped_by": stop.signame}
 
 
 def run_rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
@@ -196,9 +201,10 @@ def _rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | 
         port.close(stop_logger=True)
         stop.restore()
     out = rig_summary(canrig, rig, enabled_at[0] if enabled_at else 0.0)
-    out.update(frame_counts({"rig": port}))
+    out.update(frame_counts({"rig": port}), stopped_by=stop.signame)
     if summary_path:
-        Path(summary_path).write_text(json.dumps(out, indent=2) + "\n")
+        with writing(summary_path, "the rig's summary"):
+            Path(summary_path).write_text(json.dumps(out, indent=2) + "\n")
     return out
 
 

@@ -4,7 +4,6 @@ Every key carries its unit in its name; unknown keys and bad values are one clea
 the file, the table and the key.  With no file, the defaults are the paper's kf = 500 case."""
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -12,19 +11,16 @@ from pathlib import Path
 from firmware_model import Channel, ConfigError, FirmwareConfig, Gains, Limits
 from hal.drivers import PROFILES, DriverSetup, DriverSetupError, Mounting, codec_for
 from hal.ports import ChannelSource
-from sim_plant import BeamParams, ParameterError
+from sim_plant import BeamParams, ModelConfig, ParameterError
+from sim_plant.params import check_count, check_positive
 from sim_plant.rig import AccelConfig, DriverConfig, GaugeConfig
+
+MAX_RIG_FILE_BYTES = 1 << 20  # a rig file is a few kB; this bounds what a wrong path (/dev/zero) can cost
+RUN_MODES = ("lockstep", "realtime")
 
 
 class RigFileError(ValueError):
     """The rig file is unreadable or invalid; one line naming where."""
-
-
-@dataclass(frozen=True)
-class ModelConfig:
-    kind: str = "amm"
-    modes: int = 4
-    elements: int = 8
 
 
 @dataclass(frozen=True)
@@ -33,12 +29,31 @@ class RunConfig:
     duration_s: float = 10.0
     mode: str = "lockstep"  # or "realtime"
 
+    def __post_init__(self) -> None:
+        check_positive("rate_hz", self.rate_hz, "Hz")
+        check_positive("duration_s", self.duration_s, "s")
+        if self.mode not in RUN_MODES:
+            raise ParameterError(f"run mode must be one of {', '.join(RUN_MODES)}, got {self.mode!r}")
+        if self.ticks < 1:
+            raise ParameterError(f"duration_s {self.duration_s:g} s at rate_hz {self.rate_hz:g} Hz is {self.ticks} ticks: a run needs at least one "
+                                 f"(duration_s >= 1/rate_hz = {1 / self.rate_hz:g} s)")
+
+    @property
+    def ticks(self) -> int:
+        return int(round(self.duration_s * self.rate_hz))
+
 
 @dataclass(frozen=True)
 class BusConfig:
     interface: str = "virtual"
     channel: str = "flexrig"
     bitrate: int = 1_000_000
+
+    def __post_init__(self) -> None:
+        for name in ("interface", "channel"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name):
+                raise ParameterError(f"bus {name} must be a non-empty string, got {getattr(self, name)!r}")
+        check_count("bitrate", self.bitrate, 1, unit="bit/s")
 
 
 @dataclass(frozen=True)
@@ -82,27 +97,30 @@ class Rig:
 
 
 def _table(cls, data, where: str):
+    """A config dataclass from a TOML table: unknown keys refused by name, every value checked by
+    the class itself (its __post_init__), the error prefixed with where it is in the file."""
     if not isinstance(data, dict):
-        raise RigFileError(f"{where} must be a table")
+        raise RigFileError(f"{where} must be a table, got {_toml_type(data)}")
     known = {f.name for f in fields(cls)}
     unknown = sorted(set(data) - known)
     if unknown:
         raise RigFileError(f"{where}: unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
-    for f in fields(cls):
-        if f.name in data and f.type in ("float", "int") and (isinstance(data[f.name], bool) or not isinstance(data[f.name], (int, float))):
-            raise RigFileError(f"{where}.{f.name} must be a number, got {data[f.name]!r}")
     try:
-        obj = cls(**data)
-    except (ConfigError, ParameterError, TypeError) as e:
+        return cls(**data)
+    except (ConfigError, ParameterError, DriverSetupError, TypeError) as e:
         raise RigFileError(f"{where}: {e}") from None
-    return obj
 
 
-def _check_positive(where: str, obj, names) -> None:
-    for n in names:
-        v = getattr(obj, n)
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise RigFileError(f"{where}.{n} must be a finite number > 0, got {v!r}")
+def _table_array(cls, data, where: str) -> tuple:
+    """An array of tables ([[name]]), each a config dataclass."""
+    if not isinstance(data, list):
+        raise RigFileError(f"{where} must be an array of tables ([[...]] sections), got {_toml_type(data)}")
+    return tuple(_table(cls, d, f"{where}[{i}]") for i, d in enumerate(data))
+
+
+def _toml_type(v) -> str:
+    kind = {dict: "a table", list: "an array", str: "a string", bool: "a boolean", int: "an integer", float: "a number"}.get(type(v), type(v).__name__)
+    return f"{kind} ({v!r})" if not isinstance(v, (dict, list)) else kind
 
 
 FIRMWARE_KEYS = {"kp_nm_per_rad", "kv_nms_per_rad", "theta_f_rad", "torque_limit_nm", "theta_min_rad", "theta_max_rad",
@@ -112,14 +130,14 @@ FIRMWARE_KEYS = {"kp_nm_per_rad", "kv_nms_per_rad", "theta_f_rad", "torque_limit
 
 def _firmware(data: dict, rate_hz: float, where: str, limit_required: bool = False) -> FirmwareConfig:
     if not isinstance(data, dict):
-        raise RigFileError(f"{where} must be a table")
+        raise RigFileError(f"{where} must be a table, got {_toml_type(data)}")
     unknown = sorted(set(data) - FIRMWARE_KEYS)
     if unknown:
         raise RigFileError(f"{where}: unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(FIRMWARE_KEYS))})")
     d = FirmwareConfig()
     chans = data.get("channels")
     try:
-        channels = d.gains.channels if chans is None else tuple(_table(Channel, c, f"{where}.channels[{i}]") for i, c in enumerate(chans))
+        channels = d.gains.channels if chans is None else _table_array(Channel, chans, f"{where}.channels")
         gains = Gains(data.get("kp_nm_per_rad", d.gains.kp_nm_per_rad), data.get("kv_nms_per_rad", d.gains.kv_nms_per_rad), channels)
         # a vendor driver moves real hardware: no default torque limit (unset, the firmware refuses to arm)
         default_limit = None if limit_required else d.limits.torque_limit_nm
@@ -148,39 +166,58 @@ def load_rig(path: str | Path | None, driver: dict | None = None, deploy: bool =
     if path is None:
         data, source = {}, "<defaults>"
     else:
-        p = Path(path)
-        try:
-            data = tomllib.loads(p.read_text())
-        except OSError as e:
-            raise RigFileError(f"cannot read rig file {p}: {e.strerror}") from None
-        except tomllib.TOMLDecodeError as e:
-            raise RigFileError(f"rig file {p} is not valid TOML: {e}") from None
-        source = str(p)
+        data, source = read_rig_file(Path(path)), str(path)
     if driver:
         if not isinstance(data.get("driver", {}), dict):
-            raise RigFileError(f"{source} [driver] must be a table")
+            raise RigFileError(f"{source} [driver] must be a table, got {_toml_type(data['driver'])}")
         data = {**data, "driver": {**data.get("driver", {}), **driver}}
     return rig_from_dict(data, source, deploy)
+
+
+def read_rig_file(p: Path) -> dict:
+    """The file's TOML as a dict; every way it can be unreadable is one line naming the file."""
+    try:
+        with open(p, "rb") as fh:
+            raw = fh.read(MAX_RIG_FILE_BYTES + 1)
+    except OSError as e:
+        raise RigFileError(f"cannot read rig file {p}: {e.strerror}") from None
+    if len(raw) > MAX_RIG_FILE_BYTES:
+        raise RigFileError(f"rig file {p} is larger than {MAX_RIG_FILE_BYTES >> 20} MB: not a rig file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise RigFileError(f"rig file {p} is not UTF-8 text (TOML must be): byte {raw[e.start]:#04x} at offset {e.start}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise RigFileError(f"rig file {p} is not valid TOML: {e}") from None
+    except RecursionError:
+        raise RigFileError(f"rig file {p} is not a rig file: its arrays or tables nest too deeply") from None
+    _check_integers(data, f"rig file {p}")
+    return data
+
+
+def _check_integers(v, where: str, key: str = "") -> None:
+    """TOML integers are 64-bit; Python's parser takes any size, which no float can hold."""
+    if isinstance(v, dict):
+        for k, x in v.items():
+            _check_integers(x, where, f"{key}.{k}" if key else k)
+    elif isinstance(v, list):
+        for i, x in enumerate(v):
+            _check_integers(x, where, f"{key}[{i}]")
+    elif isinstance(v, int) and not -(1 << 63) <= v < (1 << 63):
+        raise RigFileError(f"{where} is not valid TOML: {key} is an integer outside the 64-bit range")
 
 
 def rig_from_dict(data: dict, source: str = "<dict>", deploy: bool = False) -> Rig:
     unknown = sorted(set(data) - TOP)
     if unknown:
         raise RigFileError(f"{source}: unknown table(s) {', '.join(unknown)} (known: {', '.join(sorted(TOP))})")
-    try:
-        plant = BeamParams.from_mapping(data.get("plant", {}))
-    except (ParameterError, TypeError) as e:
-        raise RigFileError(f"{source} [plant]: {e}") from None
+    plant = _table(BeamParams, data.get("plant", {}), f"{source} [plant]")
     run = _table(RunConfig, data.get("run", {}), f"{source} [run]")
     gauges = data.get("strain_gauges")
     driver = _table(DriverConfig, data.get("driver", {}), f"{source} [driver]")
-    mounting = data.get("mounting", {})
-    if not isinstance(mounting, dict):
-        raise RigFileError(f"{source} [mounting] must be a table")
-    try:
-        mounting = _table(Mounting, mounting, f"{source} [mounting]")
-    except DriverSetupError as e:
-        raise RigFileError(f"{source} [mounting]: {e}") from None
+    mounting = _table(Mounting, data.get("mounting", {}), f"{source} [mounting]")
     rig = Rig(
         plant=plant,
         model=_table(ModelConfig, data.get("model", {}), f"{source} [model]"),
@@ -188,7 +225,7 @@ def rig_from_dict(data: dict, source: str = "<dict>", deploy: bool = False) -> R
         firmware=_firmware(data.get("firmware", {}), run.rate_hz, f"{source} [firmware]", limit_required=deploy and driver.profile != "flexrig"),
         driver=driver,
         mounting=mounting,
-        strain_gauges=Rig.strain_gauges if gauges is None else tuple(_table(GaugeConfig, g, f"{source} [[strain_gauges]][{i}]") for i, g in enumerate(gauges)),
+        strain_gauges=Rig.strain_gauges if gauges is None else _table_array(GaugeConfig, gauges, f"{source} [[strain_gauges]]"),
         accelerometer=_table(AccelConfig, data.get("accelerometer", {}), f"{source} [accelerometer]"),
         bus=_table(BusConfig, data.get("bus", {}), f"{source} [bus]"),
         source=source,
@@ -197,44 +234,32 @@ def rig_from_dict(data: dict, source: str = "<dict>", deploy: bool = False) -> R
 
 
 def validate(rig: Rig) -> Rig:
+    """What no single table can check: the devices against the beam, the DBC and each other.
+    (Each table's own values are checked by its dataclass.)"""
     s = rig.source
-    if rig.model.kind not in ("amm", "fem"):
-        raise RigFileError(f"{s} [model].kind must be 'amm' or 'fem', got {rig.model.kind!r}")
-    for n in ("modes", "elements"):
-        v = getattr(rig.model, n)
-        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 400:
-            raise RigFileError(f"{s} [model].{n} must be an integer in [1, 400], got {v!r}")
-    _check_positive(f"{s} [run]", rig.run, ["rate_hz", "duration_s"])
-    if rig.run.mode not in ("lockstep", "realtime"):
-        raise RigFileError(f"{s} [run].mode must be 'lockstep' or 'realtime', got {rig.run.mode!r}")
-    _check_positive(f"{s} [driver]", rig.driver, ["torque_limit_nm"])
-    d = rig.driver
-    if isinstance(d.watchdog_s, bool) or not isinstance(d.watchdog_s, (int, float)) or not (math.isfinite(d.watchdog_s) and d.watchdog_s >= 0):
-        raise RigFileError(f"{s} [driver].watchdog_s must be a finite number >= 0 s, got {d.watchdog_s!r}")
-    if d.profile not in PROFILES:
-        raise RigFileError(f"{s} [driver].profile must be one of {', '.join(PROFILES)}, got {d.profile!r}")
-    if d.profile == "flexrig" and d.watchdog_s == 0:
-        raise RigFileError(f"{s} [driver].watchdog_s must be > 0 for the flexrig driver (its watchdog cannot be disabled)")
     try:
         codec = rig.codec()  # the profile's own checks: its IDs beside flexrig's, its mounting
     except DriverSetupError as e:
         raise RigFileError(f"{s} [driver]: {e}") from None
     check_signal_ranges(rig, codec)
-    if len(rig.strain_gauges) > 2:
-        raise RigFileError(f"{s}: the strain amplifier has 2 inputs (StrainSample.Strain0/1), {len(rig.strain_gauges)} gauges given")
+    inputs = [sig.name for sig in codec.spec("StrainSample").message.signals if sig.name.startswith("Strain")]
+    if len(rig.strain_gauges) > len(inputs):
+        raise RigFileError(f"{s}: the strain amplifier has {len(inputs)} inputs (StrainSample.{'/'.join(inputs)}), {len(rig.strain_gauges)} gauges given")
     for i, g in enumerate(rig.strain_gauges):
-        w = f"{s} [[strain_gauges]][{i}]"
-        _check_positive(w, g, ["neutral_axis_m", "adc_step_ustrain"])
-        if not 0 <= g.location_m < rig.plant.length_m:
-            raise RigFileError(f"{w}.location_m must be in [0, L = {rig.plant.length_m}) m, got {g.location_m!r}")
-        if g.noise_ustrain < 0 or not isinstance(g.latency_samples, int) or g.latency_samples < 0:
-            raise RigFileError(f"{w}: noise_ustrain and latency_samples must be >= 0 (latency an integer)")
-    a = rig.accelerometer
-    _check_positive(f"{s} [accelerometer]", a, ["range_m_s2"])
-    if a.noise_m_s2 < 0 or not isinstance(a.latency_samples, int) or a.latency_samples < 0:
-        raise RigFileError(f"{s} [accelerometer]: noise_m_s2 and latency_samples must be >= 0 (latency an integer)")
+        if not g.location_m < rig.plant.length_m:
+            raise RigFileError(f"{s} [[strain_gauges]][{i}].location_m must be in [0, L = {rig.plant.length_m}) m, got {g.location_m!r}")
+    gains = kf_signals(codec)
+    if len(rig.firmware.gains.channels) > len(gains):
+        raise RigFileError(f"{s} [firmware]: the CAN rig carries at most {len(gains)} channel gains "
+                           f"({', '.join('.'.join(g) for g in gains)}), {len(rig.firmware.gains.channels)} channels given")
     rig.channel_sources()  # the wiring must exist
     return rig
+
+
+def kf_signals(codec) -> list[tuple[str, str]]:
+    """(message, signal) of each channel's gain in the DBC, in channel order (Kf0, Kf1, ...)."""
+    found = [(m.name, sig.name) for m in codec.db.messages for sig in m.signals if sig.name[:2] == "Kf" and sig.name[2:].isdigit()]
+    return sorted(found, key=lambda ms: int(ms[1][2:]))
 
 
 def check_signal_ranges(rig: Rig, codec) -> None:

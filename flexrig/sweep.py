@@ -5,9 +5,9 @@ A SPEC is a value (`500`), a grid `LO:HI:N` (N values, inclusive), or with --ran
 from __future__ import annotations
 
 import csv
+import importlib.util
 import itertools
 import math
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 from typing import Callable
@@ -25,6 +25,10 @@ AXES = {
     "length": ("plant", "length_m"), "EI": ("plant", "flexural_rigidity_nm2"), "rho": ("plant", "linear_density_kg_per_m"),
     "hub_inertia": ("plant", "hub_inertia_kgm2"), "tip_mass": ("plant", "tip_mass_kg"), "damping": ("plant", "damping_ratio"),
 }
+
+
+MAX_CASES = 10_000_000  # a grid's product or --random N: each case costs memory for its metrics
+DASK_CONNECT_S = 5.0  # a reachable scheduler answers in milliseconds; distributed's default waits 30 s
 
 
 class SweepError(ValueError):
@@ -46,13 +50,23 @@ def parse_spec(name: str, text: str, random: bool) -> tuple[str, tuple[float, ..
         if not random:
             raise SweepError(f"--{name.replace('_', '-')} {text!r}: a range LO:HI needs --random N (or give LO:HI:N)")
         return "range", (nums[0], nums[1])
-    if len(nums) == 3 and nums[2] >= 1 and nums[2] == int(nums[2]):
-        return "grid", tuple(np.linspace(nums[0], nums[1], int(nums[2])))
+    if len(nums) == 3 and 1 <= nums[2] <= MAX_CASES and nums[2] == int(nums[2]):
+        return "grid", tuple(float(v) for v in np.linspace(nums[0], nums[1], int(nums[2])))
+    if len(nums) == 3 and nums[2] > MAX_CASES:
+        raise SweepError(f"--{name.replace('_', '-')} {text!r}: at most {MAX_CASES} values")
     raise SweepError(f"--{name.replace('_', '-')} {text!r}: expected a number, LO:HI:N (N a whole number >= 1) or LO:HI")
 
 
 def build_cases(specs: dict[str, str], random_n: int | None, seed: int = 0) -> tuple[list[Case], list[dict]]:
     parsed = {k: parse_spec(k, v, random_n is not None) for k, v in specs.items()}
+    if random_n is not None:
+        if not 1 <= random_n <= MAX_CASES:
+            raise SweepError(f"--random must be in [1, {MAX_CASES}], got {random_n}")
+        if not any(kind == "range" for kind, _ in parsed.values()):
+            raise SweepError(f"--random {random_n} draws cases from LO:HI ranges and none is given (e.g. --kf 100:900): "
+                             f"it would run {random_n} identical cases")
+    elif math.prod(len(v) for _, v in parsed.values()) > MAX_CASES:
+        raise SweepError(f"the grids make {math.prod(len(v) for _, v in parsed.values())} cases; at most {MAX_CASES}")
     if random_n is not None:
         rng = np.random.default_rng(seed)
         rows = [{k: (float(rng.uniform(*v)) if kind == "range" else float(rng.choice(v))) for k, (kind, v) in parsed.items()} for _ in range(random_n)]
@@ -71,19 +85,52 @@ def build_cases(specs: dict[str, str], random_n: int | None, seed: int = 0) -> t
     return cases, rows
 
 
+def check_durations(cases: list[Case], duration_s: float) -> None:
+    """Each rate's run by the rig file's rule (at least one tick)."""
+    from .rigfile import RunConfig
+
+    for rate in sorted({c.rate_hz for c in cases}):
+        RunConfig(rate_hz=rate, duration_s=duration_s)
+
+
+def check_format(fmt: str) -> None:
+    """Parquet goes through pandas, which needs pyarrow or fastparquet: say so before the run."""
+    if fmt == "parquet" and (importlib.util.find_spec("pandas") is None
+                             or not any(importlib.util.find_spec(m) for m in ("pyarrow", "fastparquet"))):
+        raise SweepError("--format parquet needs pandas with pyarrow (pip install pandas pyarrow); --format csv needs nothing more")
+
+
+def dask_client(address: str):
+    """A client of the Dask scheduler at address, connected now (within DASK_CONNECT_S)."""
+    if importlib.util.find_spec("distributed") is None:
+        raise SweepError("--dask needs dask's distributed scheduler: pip install 'flexrig[dask]'")
+    import logging
+
+    from dask.distributed import Client
+
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)  # the failure is said once, below
+    try:
+        return Client(address, timeout=DASK_CONNECT_S)
+    except (OSError, ValueError, TypeError, TimeoutError) as e:
+        raise SweepError(f"--dask {address}: cannot connect to a Dask scheduler there within {DASK_CONNECT_S:g} s ({type(e).__name__}: {e})") from None
+
+
 def _run_chunk(args):
     cases, duration, model, modes = args
     return run_batch(cases, duration, model, modes)
 
 
 def run_cases(cases: list[Case], duration_s: float, model: str = "amm", modes: int = 4, workers: int = 2,
-              dask_address: str | None = None, chunk: int = 500, progress: Callable[[float], None] | None = None) -> list[dict]:
-    """Batches of equal rate, run on local processes or on a Dask cluster; results in case order.
-    With the compiled kernel (numba) each batch already uses every core, so locally the batches
-    run one after another in this process instead of in a process pool."""
+              dask_address: str | None = None, chunk: int = 500, progress: Callable[[float], None] | None = None,
+              client=None) -> list[dict]:
+    """Batches of equal rate, run on local processes or on a Dask cluster (a connected client, or
+    an address to connect to); results in case order.  With the compiled kernel (numba) each
+    batch already uses every core, so locally the batches run one after another in this process
+    instead of in a process pool."""
     from sim_plant import sweep_jit
+    from sim_plant.workers import worker_pool
 
-    if sweep_jit.kernel is not None and not dask_address:
+    if sweep_jit.kernel is not None and not (dask_address or client):
         workers, chunk = 1, max(chunk, 5000)
     order: dict[float, list[int]] = {}
     for i, c in enumerate(cases):
@@ -105,16 +152,21 @@ def run_cases(cases: list[Case], duration_s: float, model: str = "amm", modes: i
         if progress:
             progress(done / len(jobs))
 
-    if dask_address:
-        from dask.distributed import Client, as_completed
+    if dask_address or client:
+        from dask.distributed import as_completed
 
-        with Client(dask_address) as client:
+        own = client is None
+        client = client or dask_client(dask_address)
+        try:
             futures = {client.submit(_run_chunk, job, pure=False): part for job, part in zip(jobs, index)}
             for fut in as_completed(futures):
                 collect(futures[fut], fut.result())
+        finally:
+            if own:
+                client.close()
     elif workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as ex:
-            for part, res in zip(index, ex.map(_run_chunk, jobs)):
+        with worker_pool(workers) as pool:
+            for part, res in zip(index, pool.imap(_run_chunk, jobs)):
                 collect(part, res)
     else:
         for job, part in zip(jobs, index):

@@ -1,5 +1,5 @@
 """The flexible-arm plant (assumed modes, finite elements) and the virtual rig."""
-from .model import KINDS, OutputMap, PlantModel, build_model
+from .model import KINDS, ModelConfig, OutputMap, PlantModel, build_model
 from .params import BeamParams, ParameterError
 
-__all__ = ["BeamParams", "KINDS", "OutputMap", "ParameterError", "PlantModel", "build_model"]
+__all__ = ["BeamParams", "KINDS", "ModelConfig", "OutputMap", "ParameterError", "PlantModel", "build_model"]

@@ -12,11 +12,31 @@ from typing import Callable
 import numpy as np
 import scipy.linalg
 
-from .params import BeamParams, ParameterError
+from .params import BeamParams, ParameterError, check_count
 
 # Measurement kinds of Lemma 1: which derivative of y the channel reads (acceleration is special).
 DERIVATIVE = {"deflection": 0, "rotation": 1, "strain": 2, "shear": 3}
 KINDS = tuple(DERIVATIVE) + ("acceleration",)
+MODELS = ("amm", "fem")
+# Building the assumed-modes plant costs about 2 s at 30 modes and grows steeply beyond (13 s at
+# 60); 400 Hermite elements is 800 degrees of freedom, whose ZOH is still quick.
+MAX_MODES = 30
+MAX_ELEMENTS = 400
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Which discretisation, and how fine: the one place these limits are checked."""
+
+    kind: str = "amm"  # assumed modes (exact eigenfunctions) or fem (Hermite finite elements)
+    modes: int = 4  # assumed modes (amm); with fem, how many modes are reported
+    elements: int = 8  # finite elements (fem)
+
+    def __post_init__(self) -> None:
+        if self.kind not in MODELS:
+            raise ParameterError(f"model kind must be one of {', '.join(MODELS)}, got {self.kind!r}")
+        check_count("modes", self.modes, 1, MAX_MODES)
+        check_count("elements", self.elements, 1, MAX_ELEMENTS)
 
 
 @dataclass(frozen=True)

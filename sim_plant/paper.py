@@ -3,7 +3,6 @@ controller (9) with base strain feedback, on the 4-mode assumed-modes plant."""
 from __future__ import annotations
 
 import json
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from .model import build_model
@@ -36,8 +35,10 @@ def run_all(workers: int = 2) -> dict[str, Trajectory]:
     names = list(CASES)
     if workers <= 1:
         return {n: run_case(n) for n in names}
-    with ProcessPoolExecutor(max_workers=workers) as ex:
-        return dict(zip(names, ex.map(run_case, names)))
+    from .workers import worker_pool
+
+    with worker_pool(workers) as pool:
+        return dict(zip(names, pool.map(run_case, names)))
 
 
 # figure: (title, quantity, cases, line styles from the caption)
@@ -95,9 +96,14 @@ def format_table(table: dict[str, dict[str, float]]) -> str:
 
 
 def run_study(out: Path, workers: int = 2) -> dict[str, dict[str, float]]:
-    out.mkdir(parents=True, exist_ok=True)
     trs = run_all(workers)
     table = {name: metrics(tr) for name, tr in trs.items()}
+    write_study(out, trs, table)
+    return table
+
+
+def write_study(out: Path, trs: dict[str, Trajectory], table: dict[str, dict[str, float]]) -> None:
+    """metrics.json and fig2.png .. fig8.png in out."""
+    out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(table, indent=2) + "\n")
     write_figures(trs, out)
-    return table

@@ -20,6 +20,22 @@ def check_positive(name: str, value: float, unit: str, allow_zero: bool = False)
         raise ParameterError(f"{name} must be {bound} {unit}, got {value!r}")
 
 
+def check_finite(name: str, value: float, unit: str) -> None:
+    """Raise ParameterError unless value is a finite number (of either sign)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(f"{name} must be a number in {unit}, got {value!r}")
+    if not math.isfinite(value):
+        raise ParameterError(f"{name} must be finite, got {value!r} {unit}")
+
+
+def check_count(name: str, value: int, lo: int, hi: int | None = None, unit: str = "") -> None:
+    """Raise ParameterError unless value is an integer in [lo, hi] (no upper bound with hi None)."""
+    unit = f" {unit}" if unit else ""
+    span = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo or (hi is not None and value > hi):
+        raise ParameterError(f"{name} must be an integer {span}{unit}, got {value!r}")
+
+
 @dataclass(frozen=True)
 class BeamParams:
     """The single-link flexible arm of the paper (Section II); defaults are its Section IV values."""

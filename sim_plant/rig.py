@@ -17,12 +17,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from hal.bus import Port, Schedule
-from hal.drivers import Mounting
+from hal.drivers import PROFILES, Mounting
 
 from .direct import ZohPlant
 from .injection import DELAY_TICKS, FLOOD_PER_TICK, NOISE_BURST_USTRAIN, Injection
 from .model import PlantModel
 from .odrive_sim import SimODrive
+from .params import ParameterError, check_count, check_finite, check_positive
 
 SENSOR_TX = ["StrainSample", "TipAccel"]
 DRIVER_STATUS = {"DISABLED": 0, "ENABLED": 1, "WATCHDOG_TRIPPED": 2, "FAULT": 3}  # DBC VAL_ DriverStatus
@@ -40,6 +41,14 @@ class DriverConfig:
     watchdog_s: float = 0.02  # no command for this long: torque off (0 disables the ODrive's)
     velocity_noise_rad_s: float = 0.0
 
+    def __post_init__(self) -> None:
+        if self.profile not in PROFILES:
+            raise ParameterError(f"driver profile must be one of {', '.join(PROFILES)}, got {self.profile!r}")
+        check_count("node_id", self.node_id, 0)  # (its range is the profile's: checked with its IDs)
+        check_positive("driver torque_limit_nm", self.torque_limit_nm, "N m")
+        check_positive("watchdog_s", self.watchdog_s, "s", allow_zero=self.profile != "flexrig")  # the flexrig driver's cannot be disabled
+        check_positive("velocity_noise_rad_s", self.velocity_noise_rad_s, "rad/s RMS", allow_zero=True)
+
 
 @dataclass(frozen=True)
 class GaugeConfig:
@@ -54,6 +63,14 @@ class GaugeConfig:
     drift_ustrain_per_s: float = 0.01  # warm-up drift of bridge and amplifier (36 microstrain an hour)
     latency_samples: int = 0
 
+    def __post_init__(self) -> None:
+        check_positive("gauge location_m", self.location_m, "m", allow_zero=True)  # (its end is the beam's: the rig checks)
+        check_positive("neutral_axis_m", self.neutral_axis_m, "m")
+        check_positive("adc_step_ustrain", self.adc_step_ustrain, "microstrain")
+        check_positive("noise_ustrain", self.noise_ustrain, "microstrain RMS", allow_zero=True)
+        check_finite("bias_ustrain", self.bias_ustrain, "microstrain")
+        check_count("latency_samples", self.latency_samples, 0, unit="samples")
+
 
 @dataclass(frozen=True)
 class AccelConfig:
@@ -63,6 +80,11 @@ class AccelConfig:
     noise_m_s2: float = 0.0
     bias_m_s2: float = 0.2  # zero-g offset
     latency_samples: int = 0
+
+    def __post_init__(self) -> None:
+        check_positive("range_m_s2", self.range_m_s2, "m/s^2")
+        check_positive("noise_m_s2", self.noise_m_s2, "m/s^2 RMS", allow_zero=True)
+        check_count("latency_samples", self.latency_samples, 0, unit="samples")
 
 
 class HubDriver:

@@ -13,11 +13,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from firmware_model import Channel
+from firmware_model import Channel, FirmwareConfig, Gains, Limits
 
 from .metrics import KEYS
 from .model import build_model
-from .params import BeamParams
+from .params import BeamParams, check_count, check_positive
 
 
 @dataclass(frozen=True)
@@ -31,6 +31,13 @@ class Case:
     noise: float = 0.0  # Gaussian noise on every f sample, in f's unit
     torque_limit: float = 10.0
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        # the firmware's own rules for the gains, rate, setpoint and torque limit it would run with
+        FirmwareConfig(rate_hz=self.rate_hz, gains=Gains(self.kp, self.kv, self.channels), limits=Limits(torque_limit_nm=self.torque_limit),
+                       theta_f_rad=self.theta_f)
+        check_positive("noise", self.noise, "(f's unit, RMS)", allow_zero=True)
+        check_count("seed", self.seed, 0)
 
 
 def _plant_arrays(cases: Sequence[Case], model: str, modes: int, elements: int):

@@ -70,7 +70,7 @@ def test_bad_options_are_one_line_and_exit_2(args, needle):
 
 @pytest.mark.parametrize(
     "args,needle",
-    [(["sim", "--driver", "odrive", "--node-id", "2"], "StrainSample"), (["sim", "--driver", "odrive", "--node-id", "99"], "node-id"),
+    [(["sim", "--driver", "odrive", "--node-id", "2"], "StrainSample"), (["sim", "--driver", "odrive", "--node-id", "99"], "node_id"),
      (["sim", "--driver", "canopen"], "driver"), (["sim", "--direct", "--driver", "odrive"], "--direct"),
      (["sim", "--engine", "compiled"], "--engine"), (["sim", "--direct", "--engine", "jit"], "engine"),
      (["firmware", "--driver", "odrive", "--torque-cap", "0"], "torque-cap"),

@@ -102,8 +102,8 @@ def test_ctl_reports_a_rejected_request(remote_bus, tmp_path):
         assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_VALUE"
         r = ctl(remote_bus, "reset")  # nothing to reset in IDLE
         assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_STATE"
-        r = ctl(remote_bus, "gains", "--kp", "0", "--kv", "5", "--kf", "100")  # kp must be > 0: rejected whole
-        assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_VALUE"
+        r = ctl(remote_bus, "gains", "--kp", "0", "--kv", "5", "--kf", "100")  # kp must be > 0: refused before sending
+        assert r.returncode == 2 and "kp must be > 0" in r.stderr and not r.stdout
         r = ctl(remote_bus, "gains", "--kp", "10", "--kv", "5", "--kf", "100")
         assert r.returncode == 0 and json.loads(r.stdout)["ConfigResult"] == "ACCEPTED"
         r = ctl(remote_bus, "estop")
@@ -113,8 +113,8 @@ def test_ctl_reports_a_rejected_request(remote_bus, tmp_path):
     finally:
         fw.terminate()
         out, err = fw.communicate(timeout=30)
-    assert fw.returncode == 0, err  # SIGTERM is a clean, safe stop
-    assert json.loads(out)["final_state"] == "IDLE"
+    assert fw.returncode == 143 and err.endswith("interrupted by SIGTERM\n"), err  # SIGTERM is a clean, safe stop
+    assert json.loads(out)["final_state"] == "IDLE" and json.loads(out)["stopped_by"] == "SIGTERM"
     cmd = cantools.database.load_file(str(DBC)).get_message_by_name("TorqueCommand")
     sent = [m for m in can.LogReader(str(tmp_path / "fw.log")) if m.arbitration_id == cmd.frame_id]
     assert [cmd.decode(m.data)["DriveEnable"] for m in sent[-3:]] == [0, 0, 0]  # the safe stop's frames
@@ -206,8 +206,8 @@ def test_odrive_firmware_without_a_torque_limit_refuses_to_arm_and_a_signal_stop
             if p.poll() is None:
                 p.kill()
             p.communicate(timeout=30)
-    assert fw.returncode == 0, err
-    assert "arm refused: no torque limit is set" in err
+    assert fw.returncode == 128 + sig, err
+    assert "arm refused: no torque limit is set" in err and f"interrupted by {sig.name}" in err
     assert json.loads(out)["final_state"] == "IDLE"
     cmds = odrive_commands(tmp_path / "fw.log")
     assert ("Set_Axis_State", {"Axis_Requested_State": 8}) not in cmds  # never engaged

@@ -151,6 +151,6 @@ def test_the_firmware_answers_on_vcan0_and_refuses_to_arm_without_inputs(vcan0, 
     finally:
         fw.terminate()
         out, err = fw.communicate(timeout=SLOW)
-    assert fw.returncode == 0, err  # SIGTERM: a clean, safe stop
+    assert fw.returncode == 143, err  # SIGTERM: a clean, safe stop, reported as such
     assert "arm refused: ENCODER_STALE" in err
     assert json.loads(out)["final_state"] == "IDLE"
