@@ -170,7 +170,8 @@ def rig_from_args(a):
     fw = replace(fw, rate_hz=rate, gains=gains, limits=limits, theta_f_rad=a.theta_f if a.theta_f is not None else fw.theta_f_rad,
                  accumulation=a.accumulation or fw.accumulation)
     run = replace(rig.run, rate_hz=rate, duration_s=a.duration if a.duration is not None else rig.run.duration_s)
-    rig = replace(rig, firmware=fw, run=run)
+    bus = replace(rig.bus, bitrate=a.bitrate) if getattr(a, "bitrate", None) is not None else rig.bus
+    rig = replace(rig, firmware=fw, run=run, bus=bus)
     return rig if a.direct else validate(rig)
 
 
@@ -222,7 +223,7 @@ def cmd_sim(a) -> int:
     from hal.busload import bus_load
 
     from .outputs import output_dir, writing
-    from .simrun import fault_timeline, frame_counts, progress_bar, run_embedded, summary, write_outputs
+    from .simrun import fault_timeline, frame_counts, run_embedded, summary, write_outputs
 
     out = output_dir(a.out or fresh_out_dir(), "--out")
     factory = None
@@ -234,11 +235,11 @@ def cmd_sim(a) -> int:
     summ = summary(run, rig.run.rate_hz, frame_counts(run.ports))
     from hal.drivers import profile_class
 
-    load = bus_load(run.ports["firmware"].codec, getattr(a, "bitrate", None) or rig.bus.bitrate,
+    load = bus_load(run.ports["firmware"].codec, rig.bus.bitrate,
                     exclude=profile_class(rig.driver.profile).replaces)
     summ.update(faults={"injected": [i.as_dict() for i in injections], "detected": fault_timeline(run.firmware),
                         "reasons": {f.name: w for f, w in run.firmware.fault_reasons.items()}})
-    summ.update(final_state=run.firmware.state.name, bitrate=getattr(a, "bitrate", None) or rig.bus.bitrate,
+    summ.update(final_state=run.firmware.state.name, bitrate=rig.bus.bitrate,
                 bus_load_pct=round(load["percent"], 2), wall_s=round(run.wall_s, 3), out_dir=str(out))
     with writing(out, "the run's summary, telemetry and plot"):
         write_outputs(out, run, summ)
@@ -414,7 +415,6 @@ def cmd_sweep(a) -> int:
     import time as _t
 
     from .outputs import output_dir, writing
-    from .simrun import progress_bar
     from .sweep import AXES, build_cases, check_durations, check_format, dask_client, plot, run_cases, write_table
 
     check_model(a.model, a.modes, None)
@@ -519,7 +519,7 @@ def build_parser() -> Parser:
     f = add_node_parser(sub, "firmware", "the firmware loop as a CAN process",
                         "fixed rate on the wall clock (default: lockstep, paced by the rig)", "stop this many seconds after entering RUNNING")
     f.add_argument("--telemetry", help="write per-tick telemetry CSV here as it runs")
-    f.add_argument("--torque-cap", type=positive_float, metavar="NM", help="a lower torque limit for a first run (N m, hub side)")
+    f.add_argument("--torque-cap", type=number, metavar="NM", help="a lower torque limit for a first run (N m, hub side)")
     f.add_argument("--dry-run", action="store_true", help="listen only: report every device's feedback, rate and age; send nothing")
     f.add_argument("--listen", type=positive_float, default=2.0, help="seconds the dry run listens (default 2)")
     f.add_argument("--json", action="store_true", help="dry run: print the report as JSON")
@@ -563,6 +563,20 @@ def build_parser() -> Parser:
 
 
 _signalled: list[int] = []
+_partial_line = [False]  # a progress bar is mid-line on stderr: a message starts on a fresh one
+
+
+def progress_bar():
+    """simrun's progress bar, remembering whether it has left a line open."""
+    from .simrun import progress_bar as bar
+
+    show = bar()
+
+    def update(frac: float) -> None:
+        show(frac)
+        _partial_line[0] = frac < 1.0
+
+    return update
 
 
 def _interrupt(signum, frame) -> None:
@@ -592,8 +606,12 @@ def _usage_errors() -> tuple[type[BaseException], ...]:
 def main(argv: list[str] | None = None) -> int:
     """Exit codes: 0 done, 1 refused (ctl: the firmware rejected the request; firmware --dry-run:
     not ready to arm), 2 bad input, 3 no answer (ctl), 130 SIGINT, 143 SIGTERM."""
-    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    except ValueError:  # called from another thread than the main one: signals stay the caller's
+        previous = {}
     _signalled.clear()
+    _partial_line[0] = False
     prog = "flexrig"
     usage_errors: tuple = ()
     try:
@@ -607,10 +625,10 @@ def main(argv: list[str] | None = None) -> int:
         return a.func(a)
     except KeyboardInterrupt as e:
         signum = e.signum if isinstance(e, Interrupted) else signal.SIGINT
-        print(f"{prog}: interrupted by {signal.Signals(signum).name}", file=sys.stderr)
+        print(("\n" if _partial_line[0] else "") + f"{prog}: interrupted by {signal.Signals(signum).name}", file=sys.stderr)
         return 128 + signum
     except usage_errors as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
+        print(("\n" if _partial_line[0] else "") + f"{prog}: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except MemoryError:
         print(f"{prog}: error: not enough memory for this run (a shorter duration, a lower rate or fewer cases needs less)", file=sys.stderr)

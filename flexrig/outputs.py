@@ -57,7 +57,7 @@ def log_file(path: str | Path, option: str = "--log") -> Path:
     with tempfile.TemporaryDirectory() as scratch:
         try:
             can.Logger(os.path.join(scratch, p.name)).stop()
-        except (ValueError, ImportError) as e:
+        except (ValueError, ImportError, NotImplementedError) as e:  # (NotImplementedError: a writer's optional package is missing)
             raise UsageError(f"{option} {p}: {e} (the file extension picks the format: .log is candump, .asc, .blf, .csv, ...)") from None
     return p
 

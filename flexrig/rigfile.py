@@ -177,6 +177,8 @@ def load_rig(path: str | Path | None, driver: dict | None = None, deploy: bool =
 def read_rig_file(p: Path) -> dict:
     """The file's TOML as a dict; every way it can be unreadable is one line naming the file."""
     try:
+        if p.exists() and not p.is_dir() and not p.is_file():  # (a FIFO would block, /dev/zero never end)
+            raise RigFileError(f"cannot read rig file {p}: not a regular file")
         with open(p, "rb") as fh:
             raw = fh.read(MAX_RIG_FILE_BYTES + 1)
     except OSError as e:

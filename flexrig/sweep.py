@@ -49,6 +49,8 @@ def parse_spec(name: str, text: str, random: bool) -> tuple[str, tuple[float, ..
     if len(nums) == 2:
         if not random:
             raise SweepError(f"--{name.replace('_', '-')} {text!r}: a range LO:HI needs --random N (or give LO:HI:N)")
+        if nums[0] > nums[1]:
+            raise SweepError(f"--{name.replace('_', '-')} {text!r}: a range LO:HI needs LO <= HI")
         return "range", (nums[0], nums[1])
     if len(nums) == 3 and 1 <= nums[2] <= MAX_CASES and nums[2] == int(nums[2]):
         return "grid", tuple(float(v) for v in np.linspace(nums[0], nums[1], int(nums[2])))

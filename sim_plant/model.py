@@ -151,8 +151,15 @@ def build_model(params: BeamParams, model: str = "amm", modes: int = 4, elements
     from .amm import build_amm
     from .fem import build_fem
 
-    if model == "amm":
-        return build_amm(params, modes)
-    if model == "fem":
-        return build_fem(params, elements if elements is not None else max(2 * modes, 8))
-    raise ParameterError(f"unknown plant model {model!r} (known: amm, fem)")
+    if model not in MODELS:
+        raise ParameterError(f"unknown plant model {model!r} (known: {', '.join(MODELS)})")
+    try:
+        with np.errstate(over="raise", invalid="raise", divide="raise"):  # (underflow, decaying terms going to 0, is fine)
+            m = build_amm(params, modes) if model == "amm" else build_fem(params, elements if elements is not None else max(2 * modes, 8))
+        if not (np.isfinite(m.M).all() and np.isfinite(m.K).all()):
+            raise FloatingPointError("the mass or stiffness matrix is not finite")
+        np.linalg.cholesky(m.M)  # the mass matrix must be positive definite in double precision
+        return m
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as e:  # (ValueError: scipy refusing a non-finite matrix)
+        # parameters each admissible but together beyond double precision (L = 1e300 m, M_t = 1e300 kg)
+        raise ParameterError(f"the plant cannot be discretised ({model}) with these parameters: {type(e).__name__}: {e}") from None
