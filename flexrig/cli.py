@@ -143,7 +143,7 @@ def rig_from_args(a):
 
     from firmware_model import Channel, Gains
 
-    from .rigfile import load_rig, validate
+    from .rigfile import check_run_length, load_rig, validate
 
     rig = load_rig(a.rig, driver_overrides(a))
     names = {"length": "length_m", "EI": "flexural_rigidity_nm2", "rho": "linear_density_kg_per_m", "hub_inertia": "hub_inertia_kgm2",
@@ -172,7 +172,7 @@ def rig_from_args(a):
     run = replace(rig.run, rate_hz=rate, duration_s=a.duration if a.duration is not None else rig.run.duration_s)
     bus = replace(rig.bus, bitrate=a.bitrate) if getattr(a, "bitrate", None) is not None else rig.bus
     rig = replace(rig, firmware=fw, run=run, bus=bus)
-    return rig if a.direct else validate(rig)
+    return check_run_length(rig) if a.direct else validate(rig)
 
 
 def print_summary(summ: dict, as_json: bool) -> None:

@@ -17,6 +17,7 @@ from sim_plant.rig import AccelConfig, DriverConfig, GaugeConfig
 
 MAX_RIG_FILE_BYTES = 1 << 20  # a rig file is a few kB; this bounds what a wrong path (/dev/zero) can cost
 RUN_MODES = ("lockstep", "realtime")
+MAX_TICKS = 10_000_000  # a simulation keeps every tick (about 1 kB each: 10 GB); 2.8 h at 1 kHz
 
 
 class RigFileError(ValueError):
@@ -37,6 +38,9 @@ class RunConfig:
         if self.ticks < 1:
             raise ParameterError(f"duration_s {self.duration_s:g} s at rate_hz {self.rate_hz:g} Hz is {self.ticks} ticks: a run needs at least one "
                                  f"(duration_s >= 1/rate_hz = {1 / self.rate_hz:g} s)")
+        if self.ticks > MAX_TICKS:
+            raise ParameterError(f"duration_s {self.duration_s:g} s at rate_hz {self.rate_hz:g} Hz is {self.ticks:.3g} ticks: a run is at most "
+                                 f"{MAX_TICKS} (each simulated tick is kept, about 1 kB)")
 
     @property
     def ticks(self) -> int:
@@ -255,6 +259,16 @@ def validate(rig: Rig) -> Rig:
         raise RigFileError(f"{s} [firmware]: the CAN rig carries at most {len(gains)} channel gains "
                            f"({', '.join('.'.join(g) for g in gains)}), {len(rig.firmware.gains.channels)} channels given")
     rig.channel_sources()  # the wiring must exist
+    check_run_length(rig)
+    return rig
+
+
+def check_run_length(rig: Rig) -> Rig:
+    """A simulation runs the tare window before its duration: both together fit MAX_TICKS."""
+    total = rig.run.ticks + rig.firmware.zero_ticks
+    if total > MAX_TICKS:
+        raise RigFileError(f"{rig.source}: zero_window_s {rig.firmware.zero_window_s:g} s and duration_s {rig.run.duration_s:g} s at "
+                           f"rate_hz {rig.run.rate_hz:g} Hz are {total:.3g} ticks: a run is at most {MAX_TICKS} (each simulated tick is kept)")
     return rig
 
 

@@ -69,6 +69,7 @@ class GaugeConfig:
         check_positive("adc_step_ustrain", self.adc_step_ustrain, "microstrain")
         check_positive("noise_ustrain", self.noise_ustrain, "microstrain RMS", allow_zero=True)
         check_finite("bias_ustrain", self.bias_ustrain, "microstrain")
+        check_finite("drift_ustrain_per_s", self.drift_ustrain_per_s, "microstrain/s")
         check_count("latency_samples", self.latency_samples, 0, unit="samples")
 
 
@@ -84,6 +85,7 @@ class AccelConfig:
     def __post_init__(self) -> None:
         check_positive("range_m_s2", self.range_m_s2, "m/s^2")
         check_positive("noise_m_s2", self.noise_m_s2, "m/s^2 RMS", allow_zero=True)
+        check_finite("bias_m_s2", self.bias_m_s2, "m/s^2")
         check_count("latency_samples", self.latency_samples, 0, unit="samples")
 
 
