@@ -624,9 +624,9 @@ def main(argv: list[str] | None = None) -> int:
         prog = f"flexrig {a.command}"
         return a.func(a)
     except KeyboardInterrupt as e:
-        signum = e.signum if isinstance(e, Interrupted) else signal.SIGINT
-        print(("\n" if _partial_line[0] else "") + f"{prog}: interrupted by {signal.Signals(signum).name}", file=sys.stderr)
-        return 128 + signum
+        stop = e if isinstance(e, Interrupted) else Interrupted(signal.SIGINT)
+        print(("\n" if _partial_line[0] else "") + f"{prog}: interrupted by {signal.Signals(stop.signum).name}", file=sys.stderr)
+        return stop.exit_code
     except usage_errors as e:
         print(("\n" if _partial_line[0] else "") + f"{prog}: error: {e}", file=sys.stderr)
         return EXIT_USAGE
