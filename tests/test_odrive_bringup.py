@@ -314,7 +314,7 @@ def test_a_profile_without_the_values_it_needs_is_refused_at_load(drop, key):
     ({"firmware": "0.7"}, "firmware"),
     ({"watchdog_s": 0.02}, "axis0.config.enable_watchdog"),
     ({"torque_limit_nm": 5.0}, "does not apply to an ODrive"),
-    ({"torque_tolerance_nm": 0}, "torque_tolerance_nm must be a finite number > 0"),
+    ({"torque_tolerance_nm": 0}, "torque_tolerance_nm must be > 0 N m"),
 ])
 def test_bad_odrive_settings_are_one_clear_error(driver, needle):
     d = {"profile": "odrive", "velocity_limit_turns_s": 10.0} | driver
