@@ -397,6 +397,8 @@ def cmd_ctl(a) -> int:
             latest = op.status(a.timeout)
         elif a.action == "gains":
             latest = op.gains(a.kp, a.kv, a.kf, a.timeout)
+        elif a.action == "zero":
+            latest = op.zero(a.timeout)
         else:
             latest = op.request(a.action, a.value or 0.0, a.timeout)
     except CtlTimeout as e:
@@ -407,8 +409,10 @@ def cmd_ctl(a) -> int:
         bus.shutdown()
     st = describe(op.codec, latest)
     print(json.dumps(st) if a.json else "\n".join(f"{k:16s} {v}" for k, v in st.items()))
-    if a.action in ("arm", "disarm", "reset", "setpoint", "gains") and st.get("ConfigResult") != "ACCEPTED":
+    if a.action in ("arm", "disarm", "reset", "setpoint", "gains", "zero") and st.get("ConfigResult") != "ACCEPTED":
         return 1
+    if a.action == "zero" and st.get("ZeroState") != "ZEROED":
+        return 1  # the tare was refused: ZeroState says why
     return 0
 
 
@@ -553,8 +557,8 @@ def build_parser() -> Parser:
 
     add_monitor_parser(sub)
 
-    c = sub.add_parser("ctl", help="operator host: arm, disarm, setpoint X, estop, reset, status, gains")
-    c.add_argument("action", choices=["arm", "disarm", "setpoint", "estop", "reset", "status", "gains"])
+    c = sub.add_parser("ctl", help="operator host: arm, disarm, setpoint X, estop, reset, status, gains, zero")
+    c.add_argument("action", choices=["arm", "disarm", "setpoint", "estop", "reset", "status", "gains", "zero"])
     c.add_argument("value", nargs="?", type=number, help="setpoint in rad")
     c.add_argument("--kp", type=number, help="gains: N m/rad")
     c.add_argument("--kv", type=number, help="gains: N m s/rad")

@@ -15,8 +15,13 @@ from hal.codec import Codec
 from .errors import UsageError
 from .rigfile import kf_signals
 
-REQUEST_CODES = {"arm": 1, "disarm": 2, "reset": 3, "setpoint": 4}
-STATUS = ("FwStatus", "FwTelemetry", "FwAccum")
+STATUS = ("FwStatus", "FwSetpoint", "FwTelemetry", "FwAccum", "FwZero")
+
+
+def request_code(codec: Codec, kind: str) -> int:
+    """OperatorCommand.Request's code for a request kind, from the DBC's value table."""
+    choices = codec.spec("OperatorCommand").message.get_signal_by_name("Request").choices
+    return next(int(k) for k, v in choices.items() if str(v).lower() == kind)
 
 
 class CtlTimeout(Exception):
@@ -72,7 +77,7 @@ class Operator:
         echo = int(self._pump(lambda n, v: n == "FwTelemetry", timeout_s)["FwTelemetry"]["OpCounterEcho"])
         counter = (echo + 1) & 0xF
         self.codec.set_counter("OperatorCommand", counter)
-        self.port.send("OperatorCommand", {"Request": REQUEST_CODES[kind], "Setpoint": value})
+        self.port.send("OperatorCommand", {"Request": request_code(self.codec, kind), "Setpoint": value})
         self.latest.pop("FwStatus", None)
         self._pump(lambda n, v: n == "FwTelemetry" and int(v["OpCounterEcho"]) == counter and "FwStatus" in self.latest, timeout_s)
         # The FwStatus of the same batch (sent just before this FwTelemetry) carries the answer.
@@ -106,6 +111,32 @@ class Operator:
         except CtlTimeout:
             raise CtlTimeout(f"the firmware did not confirm the E-stop within {timeout_s} s") from None
         return self.status(timeout_s)
+
+    def zero(self, timeout_s: float = 2.0) -> dict[str, dict]:
+        """Ask for a tare (IDLE only); when it is accepted, wait for FwZero to show the window
+        running and then its outcome (ZEROED with the offsets, or REFUSED_* and why)."""
+        latest = self.request("zero", 0.0, timeout_s)
+        if self.describe_result(latest) != "ACCEPTED":
+            return latest
+        state = self.codec.spec("FwZero").message.get_signal_by_name("ZeroState")
+        zeroing = next(k for k, v in state.choices.items() if str(v) == "ZEROING")
+        seen = [False]
+
+        def done(n, v):
+            if n != "FwZero":
+                return False
+            running = int(v["ZeroState"]) == zeroing
+            seen[0] = seen[0] or running
+            return seen[0] and not running
+
+        try:
+            self._pump(done, timeout_s)
+        except CtlTimeout:
+            raise CtlTimeout(f"the firmware did not finish zeroing within {timeout_s} s") from None
+        return self.status(timeout_s)
+
+    def describe_result(self, latest: dict[str, dict]) -> str:
+        return describe(self.codec, latest).get("ConfigResult", "")
 
     def close(self) -> None:
         self.port.close()

@@ -101,6 +101,7 @@ def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: flo
     refused = [""]
     told: set = set()
     latched = [fw.faults]
+    zero = [fw.zeroing.state]
 
     def after_tick() -> None:
         if stream is not None:
@@ -116,6 +117,12 @@ def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: flo
             if fw.refusal:
                 detail = hw.driver.problem(clock.now())
                 print(f"flexrig firmware: arm refused: {fw.refusal}" + (f" ({detail})" if detail else ""), file=sys.stderr, flush=True)
+        if fw.zeroing.state is not zero[0]:  # the tare's outcome, with its offsets or why it was refused
+            zero[0] = z = fw.zeroing.state
+            if z.name == "ZEROED":
+                print(f"flexrig firmware: zeroed: offsets {', '.join(f'{o:.6g}' for o in fw.zeroing.offsets)} (f units)", file=sys.stderr, flush=True)
+            elif z.name.startswith("REFUSED"):
+                print(f"flexrig firmware: zeroing refused ({z.name}): {fw.zeroing.reason}", file=sys.stderr, flush=True)
         if len(fw.fault_reasons) != len(told):  # say why a fault latched, once per fault (until a reset clears them)
             told.intersection_update(fw.fault_reasons)
             for flag, why in fw.fault_reasons.items():

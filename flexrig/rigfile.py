@@ -182,6 +182,8 @@ def _driver(data, where: str) -> DriverConfig:
         for key in ODRIVE_ONLY:
             if key in data:
                 raise RigFileError(f"{where}.{key} applies to the odrive driver only (profile is {profile!r})")
+    if profile == "flexrig" and "node_id" in data:
+        raise RigFileError(f"{where}.node_id (--node-id) applies to vendor drivers: the flexrig driver's IDs are flexrig.dbc's")
     data = dict(data)
     table = data.pop("odrive_config", None)
     driver = _table(DriverConfig, data, where)

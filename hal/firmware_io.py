@@ -86,7 +86,10 @@ class FirmwareBus:
             self._staged_kf = (float(v["Kf1"]), float(v["Kf2"]))
         elif name == "GainConfig":
             n = len(self.channels)
-            kf = ((float(v["Kf0"]),) + self._staged_kf)[:n] if n else ()
+            carried = (float(v["Kf0"]),) + self._staged_kf
+            # a gain for a channel the rig has not fitted is a wrong request, never silently dropped:
+            # the whole set then goes to the firmware, which rejects it for its length
+            kf = carried if any(k == k and k != 0.0 for k in carried[n:]) else carried[:n]
             self.handle(Request("gains", kp=float(v["Kp"]), kv=float(v["Kv"]), kf=kf))
 
     # ---- write ---------------------------------------------------------------------------

@@ -113,6 +113,8 @@ ROWS = [
     (["firmware", "--driver", "odrive", "--node-id", "99", *V], None, "node_id must be an integer in [0, 62]"),
     (["firmware", "--driver", "odrive", "--node-id", "2", *V], None, "StrainSample"),
     (["firmware", "--driver", "canopen", *V], None, "invalid choice: 'canopen'"),
+    (["sim", "--node-id", "5"], None, "node_id (--node-id) applies to vendor drivers"),
+    (["ctl", "zero", "1.0", *V], None, "zero takes no value"),
     # ---- the bus ---------------------------------------------------------------------------
     (["ctl", "status", "-i", "socketcan", "-c", "flexrigno0"], None, _socketcan_needle()),
     (["ctl", "status", "-i", "remote", "-c", "ws://127.0.0.1:1/"], None, "cannot open CAN bus"),

@@ -211,3 +211,15 @@ def test_a_rig_whose_limits_do_not_fit_their_signals_is_refused_at_load():
         rig_from_dict({"firmware": {"theta_min_rad": -40.0, "theta_max_rad": 40.0}})
     with pytest.raises(RigFileError, match="HubVelocity"):
         rig_from_dict({"firmware": {"max_hub_velocity_rad_s": 50.0}})
+
+
+def test_a_gain_for_a_channel_the_rig_has_not_fitted_is_rejected_not_dropped(bench):
+    bench.tick()
+    bench.op.send("GainConfigKf", {"Kf1": 50.0, "Kf2": 0.0})  # the rig has one channel
+    bench.op.send("GainConfig", {"Kp": 14.58, "Kv": 5.83, "Kf0": 100.0})
+    bench.tick()
+    assert bench.fw.last_result is CommandResult.REJECTED_VALUE and bench.fw.gains.kf == RIG.firmware.gains.kf
+    bench.op.send("GainConfigKf", {"Kf1": 0.0, "Kf2": 0.0})
+    bench.op.send("GainConfig", {"Kp": 14.58, "Kv": 5.83, "Kf0": 100.0})
+    bench.tick()
+    assert bench.fw.last_result is CommandResult.ACCEPTED and bench.fw.gains.kf == (100.0,)

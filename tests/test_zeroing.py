@@ -175,3 +175,30 @@ def test_for_any_offset_zeroing_restores_the_offset_free_loop(bias, sigma, seed)
     assert abs(run.firmware.zeroing.offsets[0] - bias) <= r_max + 1e-12
     np.testing.assert_allclose(run.trajectory.X, clean.trajectory.X, rtol=0, atol=1e-9)  # the offset is gone
     assert abs(clean.firmware.zeroing.offsets[0]) <= r_max + 1e-15  # the offset-free run's residual: its noise mean
+
+
+def test_ctl_zero_asks_for_a_tare_and_reports_its_outcome():
+    """`flexrig ctl zero`'s Operator against a firmware ticking in a thread (the devices at 40
+    microstrain): ACCEPTED, then FwZero shows the window running and then ZEROED."""
+    import threading
+
+    from flexrig.ctl import Operator, describe
+
+    b = Bench()
+    stop = threading.Event()
+
+    def run():
+        while not stop.is_set():
+            b.tick(strain=40.0)
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    try:
+        op = Operator(b.buses[2])  # the operator's bus (the bench's own operator port is not read here)
+        st = describe(op.codec, op.zero(timeout_s=10.0))
+        assert st["ConfigResult"] == "ACCEPTED" and st["ZeroState"] == "ZEROED"
+        assert st["ZeroOffset0"] == pytest.approx(40.0 * USTRAIN, abs=1e-4)
+    finally:
+        stop.set()
+        th.join(5)
+        b.close()
