@@ -11,7 +11,8 @@ from flexrig.rigfile import load_rig
 from hal.codec import Codec, E2EReceiver
 from hal.lockstep_bus import LockstepBus
 from sim_plant import build_model
-from sim_plant.direct import IvpPlant, ZohPlant, run_direct
+from sim_plant.direct import run_direct
+from sim_plant.zoh import IvpPlant, ZohPlant
 from sim_plant.direct_jit import run_direct_compiled
 from sim_plant.sweep import Case, run_batch
 

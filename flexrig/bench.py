@@ -19,7 +19,8 @@ from hal.busload import bus_load
 from hal.codec import Codec
 from hal.lockstep_bus import LockstepBus
 from sim_plant import build_model
-from sim_plant.direct import IvpPlant, ZohPlant, run_direct
+from sim_plant.direct import run_direct
+from sim_plant.zoh import IvpPlant, ZohPlant
 from sim_plant.sweep import Case, run_batch
 
 from .realtime import realtime_privileges

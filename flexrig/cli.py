@@ -184,7 +184,7 @@ def print_summary(summ: dict, as_json: bool) -> None:
 
 
 def cmd_sim(a) -> int:
-    from sim_plant.injection import parse_injection
+    from rig.injection import parse_injection
 
     from .simrun import make_model
 
@@ -220,10 +220,9 @@ def cmd_sim(a) -> int:
     if a.engine != "auto":
         raise UsageError("--engine chooses how --direct runs; the CAN rig always runs the firmware object")
     from hal.bus import open_bus
-    from hal.busload import bus_load
 
     from .outputs import output_dir, writing
-    from .simrun import fault_timeline, frame_counts, run_embedded, summary, write_outputs
+    from .simrun import run_embedded, sim_summary, write_outputs
 
     out = output_dir(a.out or fresh_out_dir(), "--out")
     factory = None
@@ -231,21 +230,17 @@ def cmd_sim(a) -> int:
         open_bus(a).shutdown()  # fail early with one line if the bus cannot be opened
         factory = lambda: open_bus(a)  # noqa: E731
     run = run_embedded(rig, rig.run.duration_s, log_path=out / "can.log", progress=None if a.json else progress_bar(),
-                       bus_factory=factory, injections=injections)
-    summ = summary(run, rig.run.rate_hz, frame_counts(run.ports))
-    from hal.drivers import profile_class
-
-    load = bus_load(run.ports["firmware"].codec, rig.bus.bitrate,
-                    exclude=profile_class(rig.driver.profile).replaces, cycles=run.loop.hardware.driver.cycle_overrides())
-    summ.update(faults={"injected": [i.as_dict() for i in injections], "detected": fault_timeline(run.firmware),
-                        "reasons": {f.name: w for f, w in run.firmware.fault_reasons.items()}})
-    summ.update(arm_refused=run.firmware.refusal or None, driver_problem=run.loop.hardware.driver.problem(run.rig.t) or None)
-    summ.update(final_state=run.firmware.state.name, bitrate=rig.bus.bitrate,
-                bus_load_pct=round(load["percent"], 2), wall_s=round(run.wall_s, 3), out_dir=str(out))
-    with writing(out, "the run's summary, telemetry and plot"):
+                       bus_factory=factory, injections=injections, history=False, telemetry_path=out / "telemetry.csv",
+                       log_max_bytes=log_max_bytes(a), log_max_seconds=a.log_split_s or 0.0)
+    summ = sim_summary(run, rig, injections, out)
+    with writing(out, "the run's summary and plot"):
         write_outputs(out, run, summ)
     print_summary(summ, a.json)
     return 0
+
+
+def log_max_bytes(a) -> int:
+    return int(round(a.log_max_mb * 1e6)) if getattr(a, "log_max_mb", None) else 0
 
 
 COMPILED_MIN_TICKS = 60_000  # below this, importing numba costs more than the firmware object saves
@@ -327,7 +322,7 @@ def report_node(out: dict) -> int:
 
 def cmd_rig(a) -> int:
     from hal.bus import open_bus
-    from sim_plant.injection import parse_injection
+    from rig.injection import parse_injection
 
     from .nodes import run_rig_process
     from .rigfile import load_rig
@@ -339,7 +334,8 @@ def cmd_rig(a) -> int:
     check_node_outputs(a)
     bus = open_bus(a)
     try:
-        out = run_rig_process(rig, bus, a.realtime, a.duration, a.log, a.summary, a.idle_exit, injections)
+        out = run_rig_process(rig, bus, a.realtime, a.duration, a.log, a.summary, a.idle_exit, injections,
+                              log_split=(log_max_bytes(a), a.log_split_s or 0.0))
     finally:
         bus.shutdown()
     return report_node(out)
@@ -359,7 +355,7 @@ def cmd_firmware(a) -> int:
             ok, report = dry_run(rig, bus, a.listen, a.log)
             print(json.dumps(report) if a.json else report["text"])
             return 0 if ok else 1
-        out = run_firmware_process(rig, bus, a.realtime, a.duration, a.log, a.telemetry)
+        out = run_firmware_process(rig, bus, a.realtime, a.duration, a.log, a.telemetry, log_split=(log_max_bytes(a), a.log_split_s or 0.0))
     finally:
         bus.shutdown()
     return report_node(out)
@@ -452,6 +448,11 @@ def cmd_bench(a) -> int:
     return bench_main(a.quick, a.json)
 
 
+def add_log_split_options(p) -> None:
+    p.add_argument("--log-max-mb", type=positive_float, metavar="MB", help="split the CAN log into files of this size (python-can's rotating logger)")
+    p.add_argument("--log-split-s", type=positive_float, metavar="S", help="split the CAN log every S seconds of bus time")
+
+
 def add_node_parser(sub, name: str, help_: str, realtime_help: str, duration_help: str) -> Parser:
     """The options `flexrig rig` and `flexrig firmware` share: rig file, timing, log, bus."""
     from hal.bus import add_bus_arguments
@@ -462,6 +463,7 @@ def add_node_parser(sub, name: str, help_: str, realtime_help: str, duration_hel
     p.add_argument("--realtime", action="store_true", help=realtime_help)
     p.add_argument("--duration", type=positive_float, help=duration_help)
     p.add_argument("--log", help="log file (.log candump, .blf, .asc, ...)")
+    add_log_split_options(p)
     p.add_argument("--driver", choices=sorted(PROFILES), help="motor driver protocol (default: the rig file's, else flexrig)")
     p.add_argument("--node-id", type=integer, help="the driver's CAN node ID (odrive; default 3)")
     add_bus_arguments(p)
@@ -471,7 +473,7 @@ def add_node_parser(sub, name: str, help_: str, realtime_help: str, duration_hel
 def build_parser() -> Parser:
     from hal.bus import add_bus_arguments
     from hal.drivers import PROFILES
-    from sim_plant.injection import KINDS
+    from rig.injection import KINDS
 
     p = Parser(prog="flexrig", description="Strain-feedback control of a flexible arm: plant, firmware, CAN rig.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
@@ -507,6 +509,7 @@ def build_parser() -> Parser:
     s.add_argument("--driver", choices=sorted(PROFILES), help="motor driver protocol of the simulated rig (default flexrig)")
     s.add_argument("--node-id", type=integer, help="the driver's CAN node ID (odrive; default 3)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_log_split_options(s)
     s.add_argument("--fault", action="append", default=[], metavar="KIND@S[:D]",
                    help="inject a fault at S seconds (for D seconds); repeatable. KIND: " + ", ".join(sorted(KINDS)))
     add_plant_options(s, overrides=True)
@@ -604,7 +607,7 @@ def _usage_errors() -> tuple[type[BaseException], ...]:
     from hal.codec import CodecError
     from hal.drivers import DriverSetupError
     from sim_plant import ParameterError
-    from sim_plant.injection import InjectionError
+    from rig.injection import InjectionError
 
     from .rigfile import RigFileError
     from .sweep import SweepError

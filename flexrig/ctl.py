@@ -113,24 +113,19 @@ class Operator:
         return self.status(timeout_s)
 
     def zero(self, timeout_s: float = 2.0) -> dict[str, dict]:
-        """Ask for a tare (IDLE only); when it is accepted, wait for FwZero to show the window
-        running and then its outcome (ZEROED with the offsets, or REFUSED_* and why)."""
+        """Ask for a tare (IDLE only); when it is accepted, wait for FwZero to leave ZEROING and
+        report its outcome (ZEROED with the offsets, or REFUSED_* and why).  The FwZero of the
+        answer's status was sent after the request was taken (status() hears every status
+        message afresh after the echo), so it already shows the window running, or its end."""
         latest = self.request("zero", 0.0, timeout_s)
         if self.describe_result(latest) != "ACCEPTED":
             return latest
         state = self.codec.spec("FwZero").message.get_signal_by_name("ZeroState")
         zeroing = next(k for k, v in state.choices.items() if str(v) == "ZEROING")
-        seen = [False]
-
-        def done(n, v):
-            if n != "FwZero":
-                return False
-            running = int(v["ZeroState"]) == zeroing
-            seen[0] = seen[0] or running
-            return seen[0] and not running
-
+        if int(latest["FwZero"]["ZeroState"]) != zeroing:
+            return latest
         try:
-            self._pump(done, timeout_s)
+            self._pump(lambda n, v: n == "FwZero" and int(v["ZeroState"]) != zeroing, timeout_s)
         except CtlTimeout:
             raise CtlTimeout(f"the firmware did not finish zeroing within {timeout_s} s") from None
         return self.status(timeout_s)

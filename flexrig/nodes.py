@@ -1,9 +1,11 @@
-"""The rig and the firmware as separate processes on any python-can bus, lockstep or real time.
+"""The rig and the firmware as separate processes on any python-can bus, lockstep or real time:
+each a firmware_model.Loop over its node (the Firmware with its FirmwareBus; the RigNode).
 
-Lockstep across processes: the rig steps its plant by one period each time a TorqueCommand
-arrives and then publishes its sensor frames; the firmware's clock advances by one period each
-time all the sensor frames it needs have arrived (or after a wall-clock timeout, when the inputs
-go stale).  Real time: both run their own absolute-deadline loops on the wall clock."""
+Lockstep across processes (a simulated clock in each): the rig's read waits for the firmware's
+torque command and its update steps the plant one period, then it publishes its sensor frames;
+the firmware's read waits until the sensor frames of the tick have arrived (or a wall-clock
+timeout, when the inputs go stale).  Real time: both loops run on the wall clock.  The clocks only
+keep time; the waiting is the nodes' reading."""
 from __future__ import annotations
 
 import json
@@ -20,9 +22,8 @@ import numpy as np
 from firmware_model import Fault, Loop, RealTimeClock, SimulatedClock, State
 from firmware_model.telemetry import TelemetryStream
 from hal.bus import Port, flush_logger, open_logger
-from hal.firmware_io import FirmwareBus
-from sim_plant.rig import CanRig
-from sim_plant.trajectory import METRIC_KEYS, Trajectory, metrics
+from sim_plant.metrics import KEYS
+from sim_plant.observers import RegulationObserver
 
 from .outputs import writing
 from .realtime import describe as describe_privileges
@@ -49,22 +50,11 @@ class Stop:
             signal.signal(sig, handler)
 
 
-class PacedClock(SimulatedClock):
-    """Simulated time paced by the rig's frames (cross-process lockstep)."""
-
-    def __init__(self, hw: FirmwareBus, timeout_s: float):
-        super().__init__(0.0)
-        self.hw, self.timeout_s = hw, timeout_s
-
-    def sleep_until(self, deadline: float) -> None:
-        super().sleep_until(deadline)
-        self.hw.wait_fresh(self.t, self.timeout_s)
-
-
-def _port(bus: can.BusABC, rig: Rig, node: str, log: str | None, threaded: bool) -> Port:
+def _port(bus: can.BusABC, rig: Rig, node: str, log: str | None, threaded: bool, also: tuple[str, ...] = (),
+          log_split: tuple[int, float] = (0, 0.0)) -> Port:
     codec = rig.codec()
-    logger = open_logger(log) if log else None
-    return Port(bus, codec, codec.messages_for(node), logger, threaded=threaded, channel_name=log_channel(bus))
+    logger = open_logger(log, *log_split) if log else None
+    return Port(bus, codec, codec.messages_for(node) | set(also), logger, threaded=threaded, channel_name=log_channel(bus))
 
 
 def log_channel(bus: can.BusABC) -> str:
@@ -74,8 +64,8 @@ def log_channel(bus: can.BusABC) -> str:
 
 
 def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
-                         telemetry: str | None, pace_timeout_s: float = 0.5) -> dict:
-    return _maybe_privileged("firmware", realtime, _firmware_process, rig, bus, realtime, duration_s, log, telemetry, pace_timeout_s)
+                         telemetry: str | None, pace_timeout_s: float = 0.5, log_split: tuple[int, float] = (0, 0.0)) -> dict:
+    return _maybe_privileged("firmware", realtime, _firmware_process, rig, bus, realtime, duration_s, log, telemetry, pace_timeout_s, log_split)
 
 
 def _maybe_privileged(who: str, realtime: bool, run, *args):
@@ -89,11 +79,12 @@ def _maybe_privileged(who: str, realtime: bool, run, *args):
 
 
 def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
-                      telemetry: str | None, pace_timeout_s: float) -> dict:
-    port = _port(bus, rig, "FIRMWARE", log, realtime)
+                      telemetry: str | None, pace_timeout_s: float, log_split: tuple[int, float]) -> dict:
+    port = _port(bus, rig, "FIRMWARE", log, realtime, log_split=log_split)
     fw, hw = make_firmware(port, rig)
     fw.record = False  # a process may run for hours: stream telemetry, keep nothing per tick
-    clock = RealTimeClock() if realtime else PacedClock(hw, pace_timeout_s)
+    clock = RealTimeClock() if realtime else SimulatedClock()
+    hw.pace_timeout_s = None if realtime else pace_timeout_s  # lockstep: each read waits for the tick's sensor frames
     stream = TelemetryStream(telemetry, len(fw.gains.channels)) if telemetry else None
     flush_every = max(1, int(rig.run.rate_hz))
     loop = Loop(fw, hw, clock, rig.run.rate_hz, keep=10_000)
@@ -157,82 +148,58 @@ def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: flo
 
 
 def run_rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
-                    summary_path: str | None, idle_exit_s: float = 10.0, injections: tuple = ()) -> dict:
+                    summary_path: str | None, idle_exit_s: float = 10.0, injections: tuple = (), log_split: tuple[int, float] = (0, 0.0)) -> dict:
     """The virtual rig as a process.  Injected faults' times count from the drive's first enabling
-    (as --duration does): the firmware may idle for any time before it is armed.  With realtime it
-    takes the same privileges as the firmware (it stands in for devices with their own timers)."""
-    return _maybe_privileged("rig", realtime, _rig_process, rig, bus, realtime, duration_s, log, summary_path, idle_exit_s, injections)
+    (as --duration does): the firmware may idle for any time before it is armed.  The summary's
+    metrics are of the regulation to the setpoint in force (a `flexrig ctl setpoint` starts them
+    afresh), from the drive's enabling; the rig does not see the firmware's accumulators, so
+    lyapunov_max_increase is null.  With realtime it takes the same privileges as the firmware (it
+    stands in for devices with their own timers)."""
+    return _maybe_privileged("rig", realtime, _rig_process, rig, bus, realtime, duration_s, log, summary_path, idle_exit_s, injections, log_split)
 
 
 def _rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
-                 summary_path: str | None, idle_exit_s: float, injections: tuple) -> dict:
-    port = _port(bus, rig, rig_node(rig), log, realtime)
-    canrig = make_rig(port, rig)
+                 summary_path: str | None, idle_exit_s: float, injections: tuple, log_split: tuple[int, float]) -> dict:
+    # the rig also hears the firmware's setpoint, to score the regulation against the one in force
+    port = _port(bus, rig, rig_node(rig), log, realtime, also=("FwSetpoint",), log_split=log_split)
+    # lockstep: one plant step per torque command (read waits for it in slices of 50 ms)
+    node = make_rig(port, rig, injections, pace_s=None if realtime else 0.05, faults_from_enable=True)
+    observer = RegulationObserver(node.model, rig.firmware.gains.kp_nm_per_rad, (), started=lambda: node.enabled_at,
+                                  setpoint=lambda: node.setpoint if node.setpoint is not None else rig.firmware.theta_f_rad, dt=node.dt, capacity=2)
+    node.observers.append(observer)
+    clock = RealTimeClock() if realtime else SimulatedClock()
+    loop = Loop(node, node, clock, rig.run.rate_hz, keep=1)
     flush_every = max(1, int(rig.run.rate_hz))
     stop = Stop()
-    enabled_at: list[float] = []
-    last_cmd_wall = time.monotonic()
+    last_cmd_wall = [time.monotonic()]
 
-    def take() -> bool:
-        got = canrig.take_frames()
-        if canrig.driver.enabled and not enabled_at:
-            enabled_at.append(canrig.t)  # before the first enabled step: metrics start here
-            canrig.injections = tuple(replace(i, start_s=i.start_s + canrig.t) for i in injections)
-        return got > 0
+    def after_tick() -> None:
+        if node.commands_taken:
+            last_cmd_wall[0] = time.monotonic()
+        if loop.stats.ticks % flush_every == 0:
+            flush_logger(port.logger)
 
     def finished() -> bool:
-        if stop.flag or time.monotonic() - last_cmd_wall > idle_exit_s:
+        if stop.flag or time.monotonic() - last_cmd_wall[0] > idle_exit_s:
             return True
-        return duration_s is not None and bool(enabled_at) and canrig.t - enabled_at[0] >= duration_s
+        return duration_s is not None and node.enabled_at is not None and node.t - node.enabled_at >= duration_s
 
+    loop.after_tick = after_tick
     try:
         if realtime:
             freeze_heap()
-            clock, k = RealTimeClock(), 0
-            while not finished():
-                clock.sleep_until(k * canrig.dt)
-                if take():
-                    last_cmd_wall = time.monotonic()
-                canrig.step_to(k * canrig.dt)
-                canrig.publish()
-                k += 1
-                if k % flush_every == 0:
-                    flush_logger(port.logger)
-        else:
-            canrig.publish(force=True)
-            while not finished():
-                if not port.wait(0.05):
-                    continue
-                if take():
-                    last_cmd_wall = time.monotonic()
-                    canrig.step_to(canrig.t + canrig.dt)
-                    canrig.publish(force=True)
-                    if canrig.k % flush_every == 0:
-                        flush_logger(port.logger)
+        loop.run(until=finished)
+        node.finish()
     finally:
         port.close(stop_logger=True)
         stop.restore()
-    out = rig_summary(canrig, rig, enabled_at[0] if enabled_at else 0.0)
+    out = observer.result() or {k: None for k in KEYS}
+    out.update(steps=int(node.k), final_theta_rad=float(node.plant.theta), driver_status=int(node.driver.status))
     out.update(frame_counts({"rig": port}), stopped_by=stop.signame)
     if summary_path:
         with writing(summary_path, "the rig's summary"):
             Path(summary_path).write_text(json.dumps(out, indent=2) + "\n")
     return out
-
-
-def rig_summary(canrig: CanRig, rig: Rig, t_start: float) -> dict:
-    """Plant metrics from the true state, from the first enabled command on.  The rig does not
-    see the firmware's accumulators, so lyapunov_max_increase is null here."""
-    t, X, tau = canrig.trajectory_arrays()
-    keep = t >= t_start - 1e-12
-    if keep.sum() < 2:
-        return {k: None for k in METRIC_KEYS} | {"steps": int(canrig.k)}
-    g = rig.firmware.gains
-    tr = Trajectory(canrig.model, t[keep] - t_start, X[keep], tau[keep], np.zeros((int(keep.sum()), 0)), g.kp_nm_per_rad, (), rig.firmware.theta_f_rad)
-    m = metrics(tr)
-    m["lyapunov_max_increase"] = None
-    m.update(steps=int(canrig.k), final_theta_rad=float(tr.theta[-1]), driver_status=int(canrig.driver.status))
-    return m
 
 
 def dry_run(rig: Rig, bus: can.BusABC, listen_s: float, log: str | None = None) -> tuple[bool, dict]:

@@ -14,7 +14,7 @@ from hal.drivers.odrive_config import ODriveConfig, ODriveConfigError
 from hal.ports import ChannelSource
 from sim_plant import BeamParams, ModelConfig, ParameterError
 from sim_plant.params import check_count, check_positive
-from sim_plant.rig import AccelConfig, DriverConfig, GaugeConfig
+from rig import AccelConfig, DriverConfig, GaugeConfig
 
 MAX_RIG_FILE_BYTES = 1 << 20  # a rig file is a few kB; this bounds what a wrong path (/dev/zero) can cost
 RUN_MODES = ("lockstep", "realtime")
@@ -165,7 +165,7 @@ def _firmware(data: dict, rate_hz: float, where: str, limit_required: bool = Fal
 
 # [driver] keys that belong to one kind of driver: the rig's own simulated driver, or an ODrive
 # (whose own watchdog and torque limit are the drive's configuration, [driver.odrive_config])
-FLEXRIG_ONLY = {"torque_limit_nm": "the drive's current limit comes from Set_Limits (the firmware's torque_limit_nm)",
+FLEXRIG_ONLY = {"drive_torque_limit_nm": "the drive's current limit comes from Set_Limits (the firmware's torque_limit_nm)",
                 "watchdog_s": "set axis0.config.enable_watchdog and axis0.config.watchdog_timeout in [driver.odrive_config]"}
 ODRIVE_ONLY = ("firmware", "velocity_limit_turns_s", "torque_tolerance_nm", "torque_tolerance_s", "odrive_config")
 

@@ -14,38 +14,30 @@ import can
 import numpy as np
 
 from firmware_model import Firmware, Loop, SimulatedClock
+from firmware_model.telemetry import TelemetryStream
 from hal.bus import Port, open_logger
 from hal.codec import Codec, E2EReceiver
 from hal.drivers import profile_class
 from hal.firmware_io import FirmwareBus
 from hal.lockstep_bus import LockstepBus
+from rig import RigNode
 from sim_plant import build_model
-from sim_plant.direct import firmware_integrals, regulation_start
-from sim_plant.rig import CanRig
-from sim_plant.trajectory import Trajectory, metrics
+from sim_plant.direct import history_trajectory, regulation_start
+from sim_plant.metrics import KEYS
+from sim_plant.observers import History, RegulationObserver
+from sim_plant.trajectory import Trajectory
 
 from .rigfile import Rig, RigFileError
-
-
-class LockstepClock(SimulatedClock):
-    """Simulated time whose advance also advances the world (the rig) to the new time."""
-
-    def __init__(self, advance: Callable[[float], None]):
-        super().__init__(0.0)
-        self.advance = advance
-
-    def sleep_until(self, deadline: float) -> None:
-        super().sleep_until(deadline)
-        self.advance(self.t)
 
 
 def make_model(rig: Rig):
     return build_model(rig.plant, rig.model.kind, rig.model.modes, rig.model.elements)
 
 
-def make_rig(port: Port, rig: Rig, injections: tuple = ()) -> CanRig:
-    return CanRig(port, make_model(rig), 1.0 / rig.run.rate_hz, rig.driver, rig.strain_gauges, rig.accelerometer,
-                  injections=injections, mounting=rig.mounting, bus_bitrate=rig.bus.bitrate)
+def make_rig(port: Port, rig: Rig, injections: tuple = (), pace_s: float | None = None, faults_from_enable: bool = False) -> RigNode:
+    return RigNode(port, make_model(rig), 1.0 / rig.run.rate_hz, rig.driver, rig.strain_gauges, rig.accelerometer,
+                   injections=injections, mounting=rig.mounting, bus_bitrate=rig.bus.bitrate, pace_s=pace_s,
+                   faults_from_enable=faults_from_enable)
 
 
 def rig_node(rig: Rig) -> str:
@@ -92,19 +84,55 @@ class SendOnlyPort:
         pass
 
 
+class FaultTimeline:
+    """When each fault flag was first raised and, if it went away, when it cleared, observed tick
+    by tick (no history kept)."""
+
+    def __init__(self):
+        self.first: dict[str, float] = {}
+        self.cleared: dict[str, float | None] = {}
+        self._on = 0
+
+    def observe(self, t: float, flags: int) -> None:
+        if flags == self._on:
+            return
+        from firmware_model import Fault
+
+        for name, flag in Fault.__members__.items():
+            if not flag:
+                continue
+            now, was = bool(flags & flag), bool(self._on & flag)
+            if now and not was:
+                self.first.setdefault(name, t)
+                self.cleared[name] = None
+            elif was and not now:
+                self.cleared[name] = t
+        self._on = flags
+
+    def report(self, t0: float | None) -> list[dict]:
+        """Seconds from t0 (the start of regulation, as the injections are timed; negative: during
+        the zeroing)."""
+        t0 = t0 or 0.0
+        rows = [{"flag": n, "at_s": round(t - t0, 6), "cleared_s": None if self.cleared[n] is None else round(self.cleared[n] - t0, 6)}
+                for n, t in self.first.items()]
+        return sorted(rows, key=lambda d: d["at_s"])
+
+
 @dataclass
 class EmbeddedRun:
-    trajectory: Trajectory  # the regulation, from its first tick (t = 0 there)
     firmware: Firmware
-    loop: Loop
-    rig: CanRig
+    loop: Loop  # the firmware's
+    rig: RigNode
     ports: dict[str, Port | SendOnlyPort]
     wall_s: float
+    observer: RegulationObserver
+    timeline: FaultTimeline
+    history: History | None = None
     start: int = 0  # the tick regulation started on (after the zeroing window)
 
     @property
     def records(self):
-        """The firmware's records of the regulation, aligned with the trajectory."""
+        """The firmware's records of the regulation (history runs), aligned with the trajectory."""
         return self.firmware.records[self.start:]
 
     @property
@@ -112,55 +140,93 @@ class EmbeddedRun:
         """Bus time of the first regulation tick (None: the firmware never ran)."""
         return self.firmware.running_since
 
+    @property
+    def metrics(self) -> dict:
+        return self.observer.result()
+
+    @property
+    def trajectory(self) -> Trajectory:
+        """The regulation's every sample (history runs only), t = 0 at its first tick."""
+        if self.history is None:
+            raise ValueError("this run kept no history (run_embedded(history=True) keeps it)")
+        return history_trajectory(self.history, self.firmware, self.loop.period, self.start, self.rig.model)
+
 
 def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, progress: Callable[[float], None] | None = None,
-                 bus_factory: Callable[[], can.BusABC] | None = None, injections: tuple = ()) -> EmbeddedRun:
+                 bus_factory: Callable[[], can.BusABC] | None = None, injections: tuple = (), history: bool = True,
+                 telemetry_path: Path | None = None, log_max_bytes: int = 0, log_max_seconds: float = 0.0) -> EmbeddedRun:
     """Rig, firmware and operator in one process on python-can's virtual bus, in lockstep.
 
-    Each tick: the clock advances the rig to t_k (it takes the torque sent at t_{k-1}, steps the
-    exact ZOH plant and publishes the sensor frames of t_k), then the firmware reads those frames,
-    computes and sends its torque.  Every frame is logged once, by its sender, at simulated time.
+    Each period the rig's loop ticks (it takes the torque sent at t_{k-1}, steps the exact ZOH
+    plant and publishes the sensor frames of t_k), then the firmware's (it reads those frames,
+    computes and sends its torque): two Loops on one simulated clock.  Every frame is logged once,
+    by its sender, at simulated time.
 
     t = 0 is the boot and the arm; the firmware zeroes its channels (zero_window_s), then regulates
     for duration_s.  Injected faults are timed from the start of regulation, as `flexrig rig
-    --fault` is from the drive's enabling; the log, the records and the telemetry keep bus time."""
+    --fault` is from the drive's enabling; the log, the records and the telemetry keep bus time.
+
+    Memory does not grow with the run: the metrics are online, the plot's trace decimated, the
+    telemetry streamed to telemetry_path.  history=True also keeps every sample and record (tests,
+    studies: EmbeddedRun.trajectory and .records)."""
     codec_fw, codec_rig, codec_op = rig.codec(), rig.codec(), rig.codec()  # each node keeps its own counters
     channel = f"flexrig-{uuid.uuid4().hex[:8]}"
     factory = bus_factory or (lambda: LockstepBus(channel=channel))
-    logger = open_logger(str(log_path)) if log_path else None
+    logger = open_logger(str(log_path), log_max_bytes, log_max_seconds) if log_path else None
     buses = [factory() for _ in range(2)]
     ports = {
         "firmware": Port(buses[0], codec_fw, codec_fw.messages_for("FIRMWARE"), logger, channel_name="can0", log_received=False),
         "rig": Port(buses[1], codec_rig, codec_rig.messages_for(rig_node(rig)), logger, channel_name="can0", log_received=False),
         "operator": SendOnlyPort(factory, codec_op, logger),
     }
+    stream = None
     try:
-        canrig = make_rig(ports["rig"], rig, injections)
+        node = make_rig(ports["rig"], rig, injections)
         fw, hw = make_firmware(ports["firmware"], rig)
+        fw.record = history
+        clock = SimulatedClock()
+        rig_loop = Loop(node, node, clock, rig.run.rate_hz, keep=1)
+        loop = Loop(fw, hw, clock, rig.run.rate_hz, keep=None if history else 10_000)
+        g = fw.gains
+        observer = RegulationObserver(node.model, g.kp_nm_per_rad, g.kf, started=lambda: fw.running_since, setpoint=lambda: fw.theta_f,
+                                      controller=lambda: fw.law_state.integrals, dt=loop.period)
+        node.observers.append(observer)
+        hist = History() if history else None
+        if hist is not None:
+            node.observers.append(hist)
+        timeline = FaultTimeline()
+        stream = TelemetryStream(str(telemetry_path), len(g.channels)) if telemetry_path else None
         estops = sorted(i.start_s for i in injections if i.kind == "estop")
-        canrig.injections = ()  # armed at the start of regulation
-
-        def advance(t: float) -> None:
-            t_run = fw.running_since
-            if t_run is not None and injections and not canrig.injections:
-                canrig.injections = tuple(replace(i, start_s=i.start_s + t_run) for i in injections)
-            while t_run is not None and estops and t + 1e-12 >= estops[0] + t_run:  # the operator's E-stop, as `flexrig ctl estop`
-                estops.pop(0)
-                ports["operator"].send("EStop", {"EStopActive": 1}, t, repeat=3)
-            canrig.advance_to(t)
-
-        loop = Loop(fw, hw, LockstepClock(advance), rig.run.rate_hz)
         fw.boot()
         ports["operator"].send("OperatorCommand", {"Request": 1, "Setpoint": 0.0}, 0.0)  # ARM, as `flexrig ctl arm` would
         ticks = int(round(duration_s * rig.run.rate_hz))
         # regulation normally starts after the zeroing window; a driver may take up to its ready timeout
         cap = rig.firmware.zero_ticks + ticks + int(round(rig.firmware.driver_ready_timeout_s * rig.run.rate_hz))
-        regulated = lambda: regulation_ticks(fw, loop) >= ticks  # noqa: E731
         t0 = time.perf_counter()
-        report = (lambda n: progress(min(1.0, regulation_ticks(fw, loop) / ticks))) if progress else None
-        loop.run(ticks=cap, until=regulated, progress=report)
-        loop.clock.sleep_until(loop.deadline(loop.stats.ticks))  # the plant takes the last command
+        started = False
+        for k in range(cap):
+            t_run = fw.running_since
+            if t_run is not None and not started:
+                node.start_faults(t_run)
+                started = True
+            while t_run is not None and estops and k * loop.period + 1e-12 >= estops[0] + t_run:  # the operator's E-stop, as `flexrig ctl estop`
+                estops.pop(0)
+                ports["operator"].send("EStop", {"EStopActive": 1}, k * loop.period, repeat=3)
+            rig_loop.tick()
+            cmd = loop.tick()
+            timeline.observe(clock.now(), int(cmd.faults))
+            if stream is not None:
+                stream.write(fw.last_record, loop.stats.last())
+            done = regulation_ticks(fw, loop)
+            if progress and k % 500 == 0:
+                progress(min(1.0, done / ticks))
+            if done >= ticks:
+                break
+        rig_loop.tick()  # the plant takes the last command
+        node.finish()
         wall = time.perf_counter() - t0
+        if progress:
+            progress(1.0)
     finally:
         for p in ports.values():
             p.close()
@@ -168,13 +234,9 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
             b.shutdown()
         if logger is not None:
             logger.stop()
-    start = regulation_start(fw, loop.period)
-    t, X, tau = canrig.trajectory_arrays()
-    I = firmware_integrals(fw, len(t) - start, start)
-    n = min(len(t) - start, len(I))
-    g = fw.gains
-    tr = Trajectory(canrig.model, np.arange(n) * loop.period, X[start:start + n], tau[start:start + n], I[:n], g.kp_nm_per_rad, g.kf, fw.theta_f)
-    return EmbeddedRun(tr, fw, loop, canrig, ports, wall, start)
+        if stream is not None:
+            stream.close()
+    return EmbeddedRun(fw, loop, node, ports, wall, observer, timeline, hist, regulation_start(fw, loop.period))
 
 
 def regulation_ticks(fw: Firmware, loop: Loop) -> int:
@@ -194,63 +256,82 @@ def frame_counts(ports: dict) -> dict:
             "send_errors": sum(p.send_errors for p in ports.values())}
 
 
-def fault_timeline(fw: Firmware) -> list[dict]:
-    """When each fault flag was first raised and, if it went away, when it cleared: seconds from
-    the start of regulation, as the injections are timed (negative: during the zeroing)."""
-    from firmware_model import Fault
-
-    t0 = fw.running_since or 0.0
-    out = []
-    for name, flag in Fault.__members__.items():
-        if not flag:
-            continue
-        on = [r.t_s for r in fw.records if r.faults & flag]
-        if not on:
-            continue
-        after = [r.t_s for r in fw.records if r.t_s > on[-1]]
-        out.append({"flag": name, "at_s": round(on[0] - t0, 6), "cleared_s": round(after[0] - t0, 6) if after else None})
-    return sorted(out, key=lambda d: d["at_s"])
-
-
 def summary(run: "EmbeddedRun", rate_hz: float, extra: dict) -> dict:
     """The regulation's metrics (durations from its first tick) and the run's facts."""
-    s = metrics(run.trajectory)
+    s = run.metrics or {k: None for k in KEYS}
     fw = run.firmware
-    s.update(ticks=len(run.trajectory.t) - 1, rate_hz=rate_hz, overruns=run.loop.stats.overruns,
+    m = run.observer.metrics
+    s.update(ticks=m.samples - 1 if m is not None else 0, rate_hz=rate_hz, overruns=run.loop.stats.overruns,
              regulation_start_s=fw.running_since, zero_state=fw.zeroing.state.name, zero_offsets=list(fw.zeroing.offsets))
     s.update(extra)
     return s
 
 
-def write_outputs(out: Path, run: EmbeddedRun, summ: dict) -> None:
-    from firmware_model.telemetry import write_csv
+def sim_summary(run: EmbeddedRun, rig: Rig, injections: tuple, out: Path) -> dict:
+    """`flexrig sim`'s summary: the regulation's metrics, the run's facts, the faults injected and
+    detected, the bus load of the rig's own profile."""
+    from hal.busload import bus_load
 
+    summ = summary(run, rig.run.rate_hz, frame_counts(run.ports))
+    driver = run.loop.hardware.driver
+    load = bus_load(run.ports["firmware"].codec, rig.bus.bitrate, exclude=profile_class(rig.driver.profile).replaces,
+                    cycles=driver.cycle_overrides())
+    fw = run.firmware
+    summ.update(faults={"injected": [i.as_dict() for i in injections], "detected": run.timeline.report(fw.running_since),
+                        "reasons": {f.name: w for f, w in fw.fault_reasons.items()}})
+    summ.update(arm_refused=fw.refusal or None, driver_problem=driver.problem(run.rig.t) or None)
+    g = fw.gains
+    summ.update(final_state=fw.state.name, bitrate=rig.bus.bitrate, bus_load_pct=round(load["percent"], 2), wall_s=round(run.wall_s, 3),
+                out_dir=str(out), gains=f"kp {g.kp_nm_per_rad:g}, kv {g.kv_nms_per_rad:g}, kf " + (", ".join(f"{c.kind}@{c.location_m:g} m {c.kf:g}" for c in g.channels) or "none"))
+    return summ
+
+
+def write_outputs(out: Path, run: EmbeddedRun, summ: dict) -> None:
+    """summary.json and run.png (the telemetry was streamed during the run)."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
-    with open(out / "telemetry.csv", "w", newline="") as fh:
-        write_csv(fh, run.firmware.records, run.loop.stats.timing_rows(), len(run.firmware.gains.channels))
-    plot_run(out / "run.png", run.trajectory)
+    tr = run.observer.plot_trajectory()
+    if tr is not None:
+        plot_run(out / "run.png", tr, summ)
 
 
-def plot_run(path: Path, tr: Trajectory) -> None:
+def plot_run(path: Path, tr: Trajectory, summ: dict | None = None) -> None:
+    """The run's picture: hub and tip angle against the setpoint, torque, base strain and V, with
+    the injected faults and the flags the firmware raised marked on the time axis (t = 0: the
+    start of regulation)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(4, 1, figsize=(7, 8), sharex=True, dpi=100)
+    summ = summ or {}
+    fig, ax = plt.subplots(4, 1, figsize=(7.5, 8.5), sharex=True, dpi=100)
     ax[0].plot(tr.t, tr.theta, label="hub $\\theta$")
     ax[0].plot(tr.t, tr.tip_angle, "--", label="tip $p(L,t)/L$")
-    ax[0].axhline(tr.theta_f, color="k", lw=0.6)
+    ax[0].axhline(tr.theta_f, color="k", lw=0.7, ls=":", label=f"setpoint $\\theta_f$ = {tr.theta_f:g} rad")
     ax[0].set_ylabel("angle (rad)")
-    ax[0].legend()
     ax[1].plot(tr.t, tr.tau)
-    ax[1].set_ylabel("torque (N m)")
+    ax[1].set_ylabel("torque $\\tau$ (N m)")
     ax[2].plot(tr.t, tr.base_strain)
-    ax[2].set_ylabel("$y''(0,t)$ (1/m)")
+    ax[2].set_ylabel("base strain $y''(0,t)$ (1/m)")
     ax[3].plot(tr.t, tr.lyapunov)
     ax[3].set_ylabel("V (J)")
-    ax[3].set_xlabel("time (s)")
+    ax[3].set_xlabel("time from the start of regulation (s)")
+    faults = summ.get("faults", {})
+    for i, inj in enumerate(faults.get("injected", [])):
+        for a in ax:
+            a.axvspan(inj["at_s"], inj["until_s"] if inj["until_s"] is not None else tr.t[-1], color="C3", alpha=0.08)
+        ax[0].annotate(f"injected {inj['kind']}", (inj["at_s"], 1.0), xycoords=("data", "axes fraction"), fontsize=7, color="C3",
+                       va="top", rotation=90)
+    for d in faults.get("detected", []):
+        if d["at_s"] >= 0:
+            for a in ax:
+                a.axvline(d["at_s"], color="C1", lw=0.6, ls="--")
+            ax[3].annotate(d["flag"], (d["at_s"], 0.0), xycoords=("data", "axes fraction"), fontsize=7, color="C1", va="bottom", rotation=90)
+    gains = summ.get("gains", "")
+    title = f"{summ.get('case', 'flexrig sim')}: " + (gains or f"kp {tr.kp:g}, kf {', '.join(f'{k:g}' for k in tr.kf) or 'none'}")
+    ax[0].set_title(title + (f"; ends {summ['final_state']}" if "final_state" in summ else ""), fontsize=10)
+    ax[0].legend(fontsize=8, loc="lower right")
     for a in ax:
         a.grid(True, alpha=0.3)
     fig.tight_layout()

@@ -53,17 +53,46 @@ def _explain(cause: BaseException, where: dict) -> str:
     return f"{type(cause).__name__}: {cause}"
 
 
-def open_logger(path: str) -> can.Listener:
+def open_logger(path: str, max_bytes: int = 0, max_seconds: float = 0.0) -> can.Listener:
     """python-can's logger for the file's extension (.log is candump -L, read by cantools decode
     and python -m can.player).  A .log file is line-buffered, so a killed process leaves every
-    frame up to its last one, each on a whole line; binary formats are flushed by flush_logger."""
+    frame up to its last one, each on a whole line; binary formats are flushed by flush_logger.
+    With max_bytes or max_seconds (of bus time) the log is split into a sequence of files by
+    python-can's rotating logger: the current one keeps the name, the full ones get a timestamp
+    and a count."""
+    if max_bytes or max_seconds:
+        return RotatingLogger(path, max_bytes, max_seconds)
     if str(path).endswith(".log"):
         return can.io.CanutilsLogWriter(open(path, "w", buffering=1))
     return can.Logger(path)
 
 
+class RotatingLogger(can.SizedRotatingLogger):
+    """python-can's SizedRotatingLogger, also split every max_seconds of the frames' own time
+    (simulated time in a lockstep run), and a candump .log written line-buffered as above."""
+
+    def __init__(self, path: str, max_bytes: int = 0, max_seconds: float = 0.0):
+        self.max_seconds = max_seconds
+        self._since: float | None = None
+        super().__init__(path, max_bytes)
+
+    def _get_new_writer(self, filename):
+        if str(filename).endswith(".log"):
+            return can.io.CanutilsLogWriter(open(filename, "w", buffering=1))
+        return super()._get_new_writer(filename)
+
+    def should_rollover(self, msg: can.Message) -> bool:
+        if self.max_seconds > 0:
+            if self._since is None:
+                self._since = msg.timestamp
+            elif msg.timestamp - self._since >= self.max_seconds:
+                self._since = msg.timestamp
+                return True
+        return super().should_rollover(msg)
+
+
 def flush_logger(logger: can.Listener | None) -> None:
-    fh = getattr(logger, "file", None)
+    fh = getattr(getattr(logger, "writer", logger), "file", None)
     if fh is not None and not fh.closed:
         fh.flush()
 

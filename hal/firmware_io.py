@@ -33,6 +33,7 @@ class FirmwareBus:
         self.op_counter_echo = 0
         self.bus_fault_ticks = bus_fault_ticks  # this many ticks in a row with the command unsent -> bus fault
         self.failed_ticks = 0
+        self.pace_timeout_s: float | None = None  # lockstep across processes: read() waits this long (wall) for fresh sensor frames
 
     # ---- read ----------------------------------------------------------------------------
     def _ingest(self, t: float) -> None:
@@ -59,6 +60,8 @@ class FirmwareBus:
             self.port.wait(min(remaining, 0.05))
 
     def read(self, t: float, period: float) -> Inputs:
+        if self.pace_timeout_s is not None:  # lockstep across processes: the tick's sensor frames first
+            self.wait_fresh(t, self.pace_timeout_s)
         self._ingest(t)
         j = self.driver.joint(t)
         f, ages, valid = [], [], []

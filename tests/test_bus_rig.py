@@ -16,7 +16,10 @@ from flexrig.simrun import make_model, run_embedded
 from hal.bus import Port
 from hal.codec import Codec
 from sim_plant.direct import run_direct
-from sim_plant.rig import DRIVER_STATUS, AccelConfig, CanRig, DriverConfig, GaugeConfig, HubDriver
+from rig import AccelConfig, DriverConfig, GaugeConfig, HubDriver, RigNode
+from rig.hub_driver import status_codes
+
+DRIVER_STATUS = status_codes(Codec(), "MotorFeedback", "DriverStatus")
 from sim_plant.trajectory import METRIC_KEYS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,7 +79,7 @@ def test_cantools_decode_and_can_player_read_the_log(tmp_path):
 
 
 def test_hub_driver_limits_torque_and_its_watchdog_removes_it():
-    d = HubDriver(DriverConfig(torque_limit_nm=2.0, watchdog_s=0.02))
+    d = HubDriver(DriverConfig(drive_torque_limit_nm=2.0, watchdog_s=0.02), Codec())
     assert d.torque(0.0) == 0.0 and d.status == DRIVER_STATUS["DISABLED"]
     d.on_frame("TorqueCommand", {"TorqueCmd": 5.0, "DriveEnable": 1}, 0.0)
     assert d.torque(0.01) == 2.0 and d.status == DRIVER_STATUS["ENABLED"]
@@ -94,7 +97,7 @@ def test_strain_amplifier_and_accelerometer_models():
     bus = can.Bus(interface="virtual", channel="dev-test")
     model = make_model(load_rig(None))
     g = GaugeConfig(location_m=0.2, neutral_axis_m=0.002, adc_step_ustrain=0.5, bias_ustrain=3.0)
-    rig = CanRig(Port(bus, Codec()), model, 1e-3, gauges=(g,), accel=AccelConfig(range_m_s2=1.0))
+    rig = RigNode(Port(bus, Codec()), model, 1e-3, gauges=(g,), accel=AccelConfig(range_m_s2=1.0))
     rig.plant.x[1] = 0.01  # bend the first mode
     rig.plant.x[model.n_dof] = 0.0
     ypp = model.output("strain", 0.2)(rig.plant.x, 0.0)
@@ -110,7 +113,7 @@ def test_strain_amplifier_and_accelerometer_models():
 def test_sensor_latency_delays_samples_by_whole_periods():
     bus = can.Bus(interface="virtual", channel="lat-test")
     model = make_model(load_rig(None))
-    rig = CanRig(Port(bus, Codec()), model, 1e-3, gauges=(GaugeConfig(latency_samples=2),))
+    rig = RigNode(Port(bus, Codec()), model, 1e-3, gauges=(GaugeConfig(latency_samples=2),))
     seen = []
     for k in range(4):
         rig.plant.x[1] = 0.001 * (k + 1)

@@ -4,7 +4,7 @@ import pytest
 
 from sim_plant import BeamParams, build_model
 from sim_plant.closed_loop import simulate_continuous
-from sim_plant.direct import ZohPlant
+from sim_plant.zoh import ZohPlant
 
 
 def deformed_state(m, seed=0):

@@ -16,10 +16,11 @@ from flexrig.rigfile import load_rig
 from flexrig.simrun import make_firmware, run_embedded
 from hal.bus import Port
 from hal.codec import DEFAULT_DBC, Codec
-from sim_plant.injection import InjectionError, parse_injection
-from sim_plant.rig import DRIVER_STATUS
+from rig.injection import InjectionError, parse_injection
+from rig.hub_driver import status_codes
 
 DB = cantools.database.load_file(str(DEFAULT_DBC))
+DRIVER_STATUS = status_codes(Codec(), "MotorFeedback", "DriverStatus")
 RIG = load_rig(None)
 LIMIT = RIG.firmware.limits.torque_limit_nm
 
@@ -37,7 +38,7 @@ def run(tmp_path, *faults, rig=RIG, duration=4.0):
 
 def applied(r):
     """(t from the start of regulation, torque the rig applied)."""
-    t, _, tau = r.rig.trajectory_arrays()
+    t, _, tau = r.history.arrays()
     return t - r.start_s, tau
 
 

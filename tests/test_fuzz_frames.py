@@ -18,9 +18,9 @@ import zlib
 import can
 import pytest
 
-from firmware_model import CommandResult, Loop, State
+from firmware_model import CommandResult, Loop, SimulatedClock, State
 from flexrig.rigfile import load_rig
-from flexrig.simrun import LockstepClock, make_firmware, make_rig, rig_node
+from flexrig.simrun import make_firmware, make_rig, rig_node
 from hal.bus import Port
 from hal.codec import Codec, profile2_crc
 from hal.lockstep_bus import LockstepBus
@@ -69,23 +69,19 @@ def run(attack=None, ticks: int = TICKS):
         return res
 
     hw.handle = checked
-    k = [0]
-
-    def advance(t: float) -> None:
-        canrig.advance_to(t)
-        attacker.listen()
-        if attack is not None:
-            for m in attack(k[0], attacker):
-                buses[2].send(m)
-        k[0] += 1
-
-    loop = Loop(fw, hw, LockstepClock(advance), RIG.run.rate_hz)
+    clock = SimulatedClock()
+    rig_loop, loop = Loop(canrig, canrig, clock, RIG.run.rate_hz), Loop(fw, hw, clock, RIG.run.rate_hz)
     fw.boot()
     fid, payload = op_codec.encode("OperatorCommand", {"Request": 1, "Setpoint": 0.0})  # ARM, as `flexrig ctl arm`
     buses[2].send(can.Message(arbitration_id=fid, data=payload, is_extended_id=False))
     out = []
     try:
-        for _ in range(ticks):
+        for k in range(ticks):
+            rig_loop.tick()  # the rig publishes the tick's frames, then the attacker speaks, then the firmware reads
+            attacker.listen()
+            if attack is not None:
+                for m in attack(k, attacker):
+                    buses[2].send(m)
             cmd = loop.tick()
             out.append((cmd.state, cmd.torque_nm))
     finally:

@@ -21,7 +21,7 @@ from hal.bus import Port
 from hal.codec import E2EReceiver
 from hal.drivers import DriverSetup, DriverSetupError, Mounting, codec_for
 from hal.drivers.odrive import choice, choices, flag_names
-from sim_plant.injection import parse_injection
+from rig.injection import parse_injection
 
 EXAMPLE = "examples/odrive.toml"
 RIG = load_rig(EXAMPLE)
@@ -170,7 +170,7 @@ def test_the_odrive_rig_applies_torque_only_in_closed_loop_torque_control():
     drv = r.rig.driver
     assert drv.axis_state == AXIS_CLOSED_LOOP and drv.enabled and drv.axis_error == 0
     k = start_index(r)
-    tau_applied = np.array(r.rig.tau_rec)
+    tau_applied = np.array(r.history.tau)
     assert np.all(tau_applied[:k - 1] == 0.0) and np.any(tau_applied[k + 1:] != 0.0)
 
 
@@ -377,7 +377,7 @@ def test_torque_cap_lowers_never_raises():
 def test_a_capped_run_never_exceeds_the_cap():
     r = run_embedded(apply_torque_cap(RIG, 2.0), 1.0)
     tau = np.array([rec.tau_nm for rec in r.firmware.records])
-    assert np.max(np.abs(tau)) == pytest.approx(2.0) and np.max(np.abs(r.rig.tau_rec)) <= 2.0 + 1e-6
+    assert np.max(np.abs(tau)) == pytest.approx(2.0) and np.max(np.abs(r.history.tau)) <= 2.0 + 1e-6
 
 
 # ---- dry run ---------------------------------------------------------------------------------

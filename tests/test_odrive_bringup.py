@@ -19,7 +19,7 @@ from flexrig.simrun import make_driver_profile, run_embedded
 from hal.drivers import DriverSetup, codec_for
 from hal.drivers.odrive import DBC_FILES, ODriveDriver, choice, choices
 from hal.drivers.odrive_config import ODriveConfig
-from sim_plant.odrive_sim import SimODrive, SimODriveConfig
+from rig.odrive import SimODrive, SimODriveConfig
 
 from .test_odrive import KT, publishing_rig
 
@@ -109,7 +109,7 @@ def test_value_tables_are_complete_for_each_version():
 
 
 def test_no_state_or_error_table_is_copied_into_python():
-    text = "\n".join((ROOT / p).read_text() for p in ("hal/drivers/odrive.py", "sim_plant/odrive_sim.py"))
+    text = "\n".join((ROOT / p).read_text() for p in ("hal/drivers/odrive.py", "rig/odrive.py"))
     assert "AXIS_STATES" not in text and "ERROR_BITS" not in text
     for name in ("CLOSED_LOOP_CONTROL", "WATCHDOG_TIMER_EXPIRED", "TORQUE_CONTROL"):
         assert not re.search(rf"{name}\W+\s*[:=]\s*(0x)?\d", text), name  # names map to numbers only through the DBC
@@ -165,7 +165,7 @@ def test_a_factory_default_drive_is_not_heard_and_is_refused_with_the_reason():
     assert "DRIVER_FAULT" in r.firmware.refusal
     problem = r.loop.hardware.driver.problem(r.rig.t)
     assert problem.startswith("no Heartbeat from ODrive node 3") and "can.config.baud_rate" in problem
-    assert np.all(np.array(r.rig.tau_rec) == 0.0) and r.rig.driver.tx == ()  # the drive never applied torque, never spoke
+    assert np.all(np.array(r.history.tau) == 0.0) and r.rig.driver.tx == ()  # the drive never applied torque, never spoke
 
 
 def test_a_drive_heard_at_its_factory_rates_is_refused_for_its_encoder_rate():
@@ -239,7 +239,7 @@ def test_with_the_velocity_limiter_left_on_the_torque_falls_short_and_the_check_
     cap = 10.0 * (1.0 / 6.0)  # (vel_limit - 0) * vel_gain at rest, motor = hub at 1:1
     running = [rec for rec in r.firmware.records if rec.state == State.RUNNING]
     assert max(abs(rec.tau_nm) for rec in running) > cap + 1.0
-    assert max(abs(t) for t in r.rig.tau_rec) <= cap + 1e-6
+    assert max(abs(t) for t in r.history.tau) <= cap + 1e-6
     # it took the tolerance time: the fault came torque_tolerance_s after the first miss, not at once
     assert 0.05 <= len(running) * 1e-3 <= 0.05 + 0.03
 
@@ -313,7 +313,7 @@ def test_a_profile_without_the_values_it_needs_is_refused_at_load(drop, key):
     ({"odrive_config": 3}, "must be a table"),
     ({"firmware": "0.7"}, "firmware"),
     ({"watchdog_s": 0.02}, "axis0.config.enable_watchdog"),
-    ({"torque_limit_nm": 5.0}, "does not apply to an ODrive"),
+    ({"drive_torque_limit_nm": 5.0}, "does not apply to an ODrive"),
     ({"torque_tolerance_nm": 0}, "torque_tolerance_nm must be > 0 N m"),
 ])
 def test_bad_odrive_settings_are_one_clear_error(driver, needle):

@@ -24,12 +24,12 @@ from flexrig.rigfile import load_rig
 from hal.bus import Port
 from hal.codec import Codec
 from hal.firmware_io import FirmwareBus
-from hal.loopback import CodecLoopback
 from sim_plant import BeamParams, build_model
 from sim_plant.closed_loop import simulate_continuous
 from sim_plant.direct import run_direct
-from sim_plant.invariants import discrete_identity, sampled_rise_bound
 
+from .invariants import discrete_identity, sampled_rise_bound
+from .loopback import CodecLoopback
 from .oracles import max_increase
 
 from .strategies import (DBC_ENCODER_STEP, budget, firmware_config, gains, noisy_sensor, plants, rates, setpoints,

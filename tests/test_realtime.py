@@ -80,23 +80,7 @@ def test_rig_and_firmware_free_running_in_real_time_keep_what_load_cannot_change
     watch = can.BufferedReader()
     notifier = can.Notifier(buses[3], [watch])
 
-    class RigLoop:
-        def update(self, t, period, inputs):
-            canrig.take_frames()
-            canrig.step_to(t)
-            canrig.publish()
-
-        def note_overruns(self, n):
-            pass
-
-    class NoHw:
-        def read(self, t, p):
-            return None
-
-        def write(self, t, p, c):
-            pass
-
-    rig_runner = Runner(Loop(RigLoop(), NoHw(), RealTimeClock(), 1000.0))
+    rig_runner = Runner(Loop(canrig, canrig, RealTimeClock(), 1000.0))  # the rig node, under the real-time clock
     fw_runner = Runner(loop)
     states = []
     gc.collect()

@@ -206,7 +206,7 @@ def test_encode_refuses_a_value_outside_its_signal_naming_signal_value_and_range
 
 def test_a_rig_whose_limits_do_not_fit_their_signals_is_refused_at_load():
     with pytest.raises(RigFileError, match="TorqueCmd"):
-        rig_from_dict({"firmware": {"torque_limit_nm": 40.0}, "driver": {"torque_limit_nm": 40.0}})
+        rig_from_dict({"firmware": {"torque_limit_nm": 40.0}, "driver": {"drive_torque_limit_nm": 40.0}})
     with pytest.raises(RigFileError, match="HubAngleFw"):
         rig_from_dict({"firmware": {"theta_min_rad": -40.0, "theta_max_rad": 40.0}})
     with pytest.raises(RigFileError, match="HubVelocity"):

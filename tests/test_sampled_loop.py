@@ -9,8 +9,8 @@ from firmware_model import Channel, FirmwareConfig, Gains
 from sim_plant import BeamParams, build_model
 from sim_plant.closed_loop import simulate_continuous
 from sim_plant.direct import run_direct
-from sim_plant.invariants import discrete_identity
 
+from .invariants import discrete_identity
 from .oracles import max_increase
 
 MODEL = build_model(BeamParams(), "amm", 4)

@@ -2,8 +2,8 @@
 quantization and clipping of the schema as sensor and actuator models for fast studies."""
 from __future__ import annotations
 
-from .codec import Codec, E2EReceiver
-from .ports import ChannelSource
+from hal.codec import Codec, E2EReceiver
+from hal.ports import ChannelSource
 
 
 class CodecLoopback:

@@ -1,9 +1,9 @@
-"""The stability invariants as functions of a run, shared by the tests and the studies."""
+"""The stability invariants as functions of a direct run, for the tests."""
 from __future__ import annotations
 
 import numpy as np
 
-from .direct import DirectRun
+from sim_plant.direct import DirectRun
 
 
 def discrete_identity(run: DirectRun) -> tuple[np.ndarray, np.ndarray]:
