@@ -11,6 +11,7 @@ from pathlib import Path
 
 from firmware_model import Channel, ConfigError, FirmwareConfig, Gains, Limits
 from hal.drivers import PROFILES, DriverSetup, DriverSetupError, Mounting, codec_for
+from hal.drivers.cia402 import Cia402Config, Cia402ConfigError
 from hal.drivers.odrive_config import ODriveConfig, ODriveConfigError
 from hal.ports import ChannelSource
 from sim_plant import BeamParams, ParameterError
@@ -58,6 +59,8 @@ class Rig:
     def driver_setup(self) -> DriverSetup:
         d = self.driver
         drive = d.odrive_config if d.odrive_config is not None or d.profile != "odrive" else ODriveConfig(d.firmware)
+        if d.profile == "cia402":
+            drive = d.cia402_config or Cia402Config()
         return DriverSetup(d.profile, d.node_id, self.mounting, d.firmware, drive, d.velocity_limit_turns_s, d.torque_tolerance_nm,
                            d.torque_tolerance_s, 1.0 / self.run.rate_hz, self.bus.bitrate)
 
@@ -146,12 +149,36 @@ def _firmware(data: dict, rate_hz: float, where: str, limit_required: bool = Fal
 FLEXRIG_ONLY = {"torque_limit_nm": "the drive's current limit comes from Set_Limits (the firmware's torque_limit_nm)",
                 "watchdog_s": "set axis0.config.enable_watchdog and axis0.config.watchdog_timeout in [driver.odrive_config]"}
 ODRIVE_ONLY = ("firmware", "velocity_limit_turns_s", "torque_tolerance_nm", "torque_tolerance_s", "odrive_config")
+CIA402_ONLY = ("eds_file", "heartbeat_ms")  # a CiA 402 drive's EDS/DCF (relative to the rig file) and producer heartbeat time
 
 
-def _driver(data, where: str) -> DriverConfig:
+def _cia402(data: dict, where: str, profile: str, base: Path) -> Cia402Config | None:
+    """[driver]'s CiA 402 keys (popped from data) as a Cia402Config; refused for other profiles."""
+    given = {k: data.pop(k) for k in CIA402_ONLY if k in data}
+    if profile != "cia402":
+        if given:
+            raise RigFileError(f"{where}.{next(iter(given))} applies to the cia402 driver only (profile is {profile!r})")
+        return None
+    for key, instead in FLEXRIG_ONLY.items():
+        if key in data:
+            raise RigFileError(f"{where}.{key} does not apply to a CiA 402 drive: its limits are its own objects (max torque 0x6072 is "
+                               "written from the firmware's torque_limit_nm; its RPDO timeout is 0x1400:5)")
+    eds = given.get("eds_file")
+    if eds is not None and not isinstance(eds, str):
+        raise RigFileError(f"{where}.eds_file must be a path to an EDS or DCF file, got {eds!r}")
+    try:
+        cfg = Cia402Config(**({"eds_path": str(base / eds)} if eds else {}), **({"heartbeat_ms": given["heartbeat_ms"]} if "heartbeat_ms" in given else {}))
+    except Cia402ConfigError as e:
+        raise RigFileError(f"{where}: {e}") from None
+    return cfg
+
+
+def _driver(data, where: str, base: Path = Path(".")) -> DriverConfig:
     if not isinstance(data, dict):
         raise RigFileError(f"{where} must be a table")
     profile = data.get("profile", DriverConfig.profile)
+    data = dict(data)
+    cia402 = _cia402(data, where, profile, base)
     if profile == "odrive":
         for key, instead in FLEXRIG_ONLY.items():
             if key in data:
@@ -173,6 +200,8 @@ def _driver(data, where: str) -> DriverConfig:
         except ODriveConfigError as e:
             raise RigFileError(f"{where.removesuffix('[driver]')}[driver.odrive_config]: {e}") from None
         driver = replace(driver, odrive_config=drive)
+    if cia402 is not None:
+        driver = replace(driver, cia402_config=cia402)
     return driver
 
 
@@ -212,7 +241,8 @@ def rig_from_dict(data: dict, source: str = "<dict>", deploy: bool = False) -> R
         raise RigFileError(f"{source} [plant]: {e}") from None
     run = _table(RunConfig, data.get("run", {}), f"{source} [run]")
     gauges = data.get("strain_gauges")
-    driver = _driver(data.get("driver", {}), f"{source} [driver]")
+    base = Path(source).parent if Path(source).is_file() else Path(".")  # a rig file's eds_file is relative to it
+    driver = _driver(data.get("driver", {}), f"{source} [driver]", base)
     mounting = data.get("mounting", {})
     if not isinstance(mounting, dict):
         raise RigFileError(f"{source} [mounting] must be a table")
@@ -302,6 +332,13 @@ def check_signal_ranges(rig: Rig, codec) -> None:
         a, b = codec.signal_range(msg, sig)
         if not (a <= v <= b and a <= -v <= b):
             raise RigFileError(f"{s} [firmware]: {key} = {v:g} does not fit {msg}.{sig}, whose range is [{a:g}, {b:g}]")
+    carried_by = drv.torque_range_nm(rig.driver_setup()) if lim is not None and drv.torque_signal is None else None
+    if carried_by is not None:  # a torque that is not a DBC signal (a CiA 402 drive's target torque)
+        a, b, what = carried_by
+        v = abs(rig.mounting.motor_torque_nm(lim))
+        if not (a <= -v and v <= b):
+            raise RigFileError(f"{s} [firmware]: torque_limit_nm = {lim:g} ({v:g} N m at the motor) does not fit {what}, "
+                               f"whose range is [{a:g}, {b:g}] N m")
 
 
 def with_overrides(rig: Rig, **fw) -> Rig:

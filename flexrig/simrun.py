@@ -57,10 +57,13 @@ def make_driver_profile(rig: Rig, codec: Codec):
     return profile_class(rig.driver.profile)(rig.driver_setup(), rig.firmware.limits.torque_limit_nm, codec)
 
 
-def make_firmware(port: Port, rig: Rig) -> tuple[Firmware, FirmwareBus]:
+def make_firmware(port: Port, rig: Rig, start: bool = True, serve: Callable[[], None] | None = None) -> tuple[Firmware, FirmwareBus]:
     """The firmware and its bus side; the joint encoder's step (for the plausibility checks) is the
-    driver profile's."""
+    driver profile's.  With start, the driver is brought up first (a CANopen drive's NMT, SDO and
+    PDO mapping, before the loop's first tick; serve: a one-process run's rig, which answers)."""
     driver = make_driver_profile(rig, port.codec)
+    if start:
+        driver.start(port, 0.0, serve)
     limits = replace(rig.firmware.limits, encoder_step_rad=driver.encoder_step_rad())
     fw = Firmware(replace(rig.firmware, limits=limits))
     return fw, FirmwareBus(port, rig.channel_sources(), fw.handle, fw.status, driver=driver)
@@ -136,7 +139,7 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
     }
     try:
         canrig = make_rig(ports["rig"], rig, injections)
-        fw, hw = make_firmware(ports["firmware"], rig)
+        fw, hw = make_firmware(ports["firmware"], rig, serve=lambda: canrig.advance_to(canrig.t))  # (the rig answers the bring-up at t = 0)
         estops = sorted(i.start_s for i in injections if i.kind == "estop")
         canrig.injections = ()  # armed at the start of regulation
 
@@ -184,7 +187,7 @@ def regulation_ticks(fw: Firmware, loop: Loop) -> int:
 
 def frame_counts(ports: dict) -> dict:
     sent = sum(p.sent for p in ports.values())
-    received = sum(p.rx.stats.accepted for p in ports.values())
+    received = sum(p.rx.stats.accepted + getattr(p, "tapped", 0) for p in ports.values())  # (tapped: CANopen frames, decoded by canopen)
     dropped = {}
     for p in ports.values():
         for k, v in p.rx.stats.dropped.items():

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import Callable
+
 import can
 import can.cli
 
@@ -71,6 +73,8 @@ class Port:
         self.recv_errors = 0
         self.send_retries = send_retries
         self._pending: list[can.Message] = []
+        self.taps: dict[int, Callable[[int, bytearray, float], None]] = {}  # ID -> handler of raw frames outside the DBC (CANopen)
+        self.tapped = 0
         self._reader: can.BufferedReader | None = None
         self._notifier: can.Notifier | None = None
         if threaded:
@@ -116,19 +120,69 @@ class Port:
             self.recv_errors += 1
             return None
 
+    def tap(self, can_id: int, handler: Callable[[int, bytearray, float], None]) -> None:
+        """Hand every data frame at can_id to handler(can_id, data, t) as poll() meets it, instead
+        of the DBC codec: a protocol with its own library (CANopen through `canopen`) shares the
+        port, and its frames are taken in the poller's thread at the poller's time."""
+        self.taps[can_id] = handler
+
+    def untap(self, can_id: int) -> None:
+        self.taps.pop(can_id, None)
+
+    def _tapped(self, m: can.Message, t: float | None) -> bool:
+        """True if m belongs to a tap (delivered unless it is a remote, error or FD frame)."""
+        handler = self.taps.get(m.arbitration_id) if not m.is_extended_id else None
+        if handler is None:
+            return False
+        if not (m.is_remote_frame or m.is_error_frame or m.is_fd):
+            self.tapped += 1
+            handler(m.arbitration_id, m.data, m.timestamp if t is None else t)
+        return True
+
+    def receive_until(self, done: Callable[[can.Message], bool], timeout_s: float, t: float | None = None,
+                      serve: Callable[[], None] | None = None) -> bool:
+        """Take frames until one satisfies done(frame) (True) or timeout_s of wall time pass
+        (False): tapped frames are delivered, every other frame is kept for the next poll().
+        serve() runs before each take: in a one-process lockstep run it lets the peer devices
+        answer (the bus has no other thread).  For a confirmed service (an SDO request and its
+        answer) before the loop starts; never inside a tick."""
+        deadline = time.monotonic() + timeout_s
+        log = self.logger if self.log_received and self._notifier is None else None
+        while True:
+            if serve is not None:
+                serve()
+            m = self._recv_one(min(0.01, max(0.0, deadline - time.monotonic())))
+            if m is None:
+                if time.monotonic() >= deadline:
+                    return False
+                continue
+            if self._tapped(m, t):
+                if log is not None:
+                    if t is not None:
+                        m.timestamp = t
+                    log.on_message_received(m)
+                if done(m):
+                    return True
+            else:
+                self._pending.append(m)
+
     def poll(self, t: float | None = None) -> list[tuple[str, dict]]:
-        """Every pending frame that passes the E2E checks, decoded; drops are counted in rx.stats."""
+        """Every pending frame that passes the E2E checks, decoded; drops are counted in rx.stats.
+        Frames at a tapped ID go to their tap instead."""
         out = []
         log = self.logger if self.log_received and self._notifier is None else None
         decode = self.rx.decode
+        taps = self.taps
         while True:
-            m = self._pending.pop(0) if self._pending else self._recv_one(0.0)  # (wait() leaves at most one pending)
+            m = self._pending.pop(0) if self._pending else self._recv_one(0.0)  # (wait() leaves at most one pending; receive_until may leave more)
             if m is None:
                 return out
             if log is not None:
                 if t is not None:
                     m.timestamp = t
                 log.on_message_received(m)
+            if taps and self._tapped(m, t):
+                continue
             r = decode(m.arbitration_id, m.data, m.is_extended_id, m.is_fd, m.is_remote_frame, m.is_error_frame)
             if r is not None and not isinstance(r, Drop):
                 out.append(r)

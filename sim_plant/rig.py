@@ -3,7 +3,8 @@
 - HubDriver: applies TorqueCommand within its own torque limit; a command watchdog removes
   torque when commands stop (latched until a DriveEnable = 0 command); E-stop disables it.
   With [driver] profile = "odrive", a simulated ODrive (odrive_sim.py) takes its place, as
-  configured by [driver.odrive_config] (a factory-default drive when that is empty).
+  configured by [driver.odrive_config] (a factory-default drive when that is empty); with
+  "cia402", a simulated CiA 402 drive (cia402_sim.py) serving the rig file's EDS/DCF.
 - StrainAmp: gauges at locations on the beam, each at distance c from the neutral axis:
   strain = c * y''(x) (in microstrain), plus bias and noise, quantised to the ADC step, delayed.
 - TipAccelerometer: x theta'' + y''(L) at the tip, plus noise, clipped to its range, delayed.
@@ -23,6 +24,8 @@ from hal.drivers import Mounting
 from .direct import ZohPlant
 from .injection import DELAY_TICKS, FLOOD_PER_TICK, NOISE_BURST_USTRAIN, Injection
 from .model import PlantModel
+from .cia402_sim import SimCia402
+from .cia402_sim import sim_config as cia402_sim_config
 from .odrive_sim import SimODrive, sim_config
 
 SENSOR_TX = ["StrainSample", "TipAccel"]
@@ -35,7 +38,7 @@ OVERRANGE_STATUS = {"MotorFeedback": ("DriverStatus", "FAULT"), "StrainSample": 
 
 @dataclass(frozen=True)
 class DriverConfig:
-    profile: str = "flexrig"  # the driver's protocol: flexrig (the rig's own) or odrive (CAN Simple)
+    profile: str = "flexrig"  # the driver's protocol: flexrig (the rig's own), odrive (CAN Simple) or cia402 (CANopen)
     node_id: int = 3  # odrive: the axis's CAN node ID
     torque_limit_nm: float = 10.0  # flexrig: the rig's driver's own hub torque limit
     watchdog_s: float = 0.02  # flexrig: no command for this long, torque off
@@ -45,6 +48,7 @@ class DriverConfig:
     torque_tolerance_nm: float = 0.5  # odrive: commanded vs achieved hub torque ...
     torque_tolerance_s: float = 0.05  # ... beyond the tolerance this long while RUNNING: "torque not achieved"
     odrive_config: object | None = None  # odrive: what was set on the drive with odrivetool (hal.drivers.odrive_config.ODriveConfig)
+    cia402_config: object | None = None  # cia402: the drive's EDS/DCF and heartbeat (hal.drivers.cia402.Cia402Config)
 
 
 @dataclass(frozen=True)
@@ -115,13 +119,15 @@ class HubDriver:
         return {"EncoderAngle": theta, "HubVelocity": thetadot, "DriverStatus": self.status}
 
 
-def make_driver(cfg: DriverConfig, mounting: Mounting = Mounting(), codec=None, bus_bitrate: int = 1_000_000) -> HubDriver | SimODrive:
+def make_driver(cfg: DriverConfig, mounting: Mounting = Mounting(), codec=None, bus_bitrate: int = 1_000_000) -> HubDriver | SimODrive | SimCia402:
     """The simulated driver for the profile (each profile that has one)."""
+    if cfg.profile == "cia402":
+        return SimCia402(cia402_sim_config(cfg.cia402_config, mounting, cfg.node_id))
     if cfg.profile == "odrive":
         return SimODrive(sim_config(cfg.odrive_config, mounting, cfg.firmware, cfg.node_id, bus_bitrate), codec)
     if cfg.profile == "flexrig":
         return HubDriver(cfg)
-    raise ValueError(f"the virtual rig has no simulated driver for profile {cfg.profile!r} (it has: flexrig, odrive)")
+    raise ValueError(f"the virtual rig has no simulated driver for profile {cfg.profile!r} (it has: flexrig, odrive, cia402)")
 
 
 class Delay:
@@ -145,6 +151,8 @@ class CanRig:
         self.dt = dt
         self.driver_cfg = driver
         self.driver = make_driver(driver, mounting, port.codec, bus_bitrate)
+        if hasattr(self.driver, "attach"):  # a drive with its own protocol stack (CANopen) joins the port itself
+            self.driver.attach(port)
         self.tx = list(self.driver.tx) + SENSOR_TX
         # each device's own cycle: a configured drive's (the simulated ODrive's rates), else the DBC's
         own = getattr(self.driver, "cycles_s", {})
@@ -193,6 +201,8 @@ class CanRig:
                 continue
             self.driver.on_frame(name, v, self.t)
             n += name == cmd
+        if hasattr(self.driver, "take_syncs"):  # a SYNC-driven drive's cycles (its frames went to its own stack)
+            n += self.driver.take_syncs()
         return n
 
     def step_to(self, t: float) -> None:
@@ -212,6 +222,8 @@ class CanRig:
         names = list(dict.fromkeys(self._every_step + due)) if force else due
         for name in names:
             self._emit(name, *self.port.codec.encode(name, self._at_full_scale(name, self.sample(name))))
+        if hasattr(self.driver, "publish"):  # a SYNC-driven drive answers the SYNCs it took, sampled now
+            self.driver.publish(self.t, self.plant.theta, self.plant.thetadot)
         if self._on("frame-flood"):
             self._flood()
         if self._delayed and not self._on("delay"):

@@ -2,19 +2,22 @@
 
     flexrig  the rig's own MotorFeedback / TorqueCommand (flexrig.dbc), the default
     odrive   ODrive CAN Simple (odrive_cansimple_0.5.dbc or _0.6.dbc, by firmware version) at a node ID
+    cia402   a CANopen CiA 402 servo drive in cyclic synchronous torque, through the `canopen`
+             library, described by its EDS/DCF (dbc/cia402_generic.eds by default)
 
-A third (say CiA 402 through the `canopen` library) is one module with a DriverProfile subclass
-and one DBC or object dictionary, added to PROFILES; firmware_model does not change."""
+A profile is one module with a DriverProfile subclass and one DBC or object dictionary, added to
+PROFILES; firmware_model does not change."""
 from __future__ import annotations
 
 from ..codec import DEFAULT_DBC, Codec
 from .base import DriverProfile, DriverSetup, DriverSetupError, JointReading, Mounting
+from .cia402 import Cia402Driver
 from .flexrig import FlexrigDriver
 from .odrive import ODriveDriver
 
-PROFILES: dict[str, type[DriverProfile]] = {"flexrig": FlexrigDriver, "odrive": ODriveDriver}
+PROFILES: dict[str, type[DriverProfile]] = {"flexrig": FlexrigDriver, "odrive": ODriveDriver, "cia402": Cia402Driver}
 
-__all__ = ["PROFILES", "DriverProfile", "FlexrigDriver", "ODriveDriver", "DriverSetup", "DriverSetupError", "JointReading", "Mounting", "profile_class",
+__all__ = ["PROFILES", "DriverProfile", "Cia402Driver", "FlexrigDriver", "ODriveDriver", "DriverSetup", "DriverSetupError", "JointReading", "Mounting", "profile_class",
            "codec_for"]
 
 

@@ -170,6 +170,27 @@ class DriverProfile(ABC):
     def describe(self, name: str, values: dict) -> str:
         """One line of a feedback message in firmware units (for the dry run)."""
 
+    def start(self, port: Port, t: float, serve=None) -> None:
+        """Bring the driver up by its own configuration protocol before the loop's first tick (a
+        CANopen drive: NMT, SDO, PDO mapping); nothing by default.  Blocking request/answer only
+        (serve() lets a one-process lockstep run's simulated driver answer); a failure is the
+        driver's problem(), not an exception."""
+
+    def survey(self, port: Port) -> tuple[list[str], bool]:
+        """The dry run's read-only bring-up (requests that change nothing on the driver): lines
+        to print and whether it could arm; nothing by default (the dry run sends nothing)."""
+        return [], True
+
+    def feedback_rows(self, t: float, listened_s: float) -> list[dict]:
+        """The dry run's rows for feedback that is not in a DBC (a CANopen drive's PDOs)."""
+        return []
+
+    @classmethod
+    def torque_range_nm(cls, setup: DriverSetup) -> tuple[float, float, str] | None:
+        """(lo, hi, what) the torque command can carry when it is not a DBC signal (torque_signal
+        None), motor side; None: nothing to check."""
+        return None
+
     def bring_up(self, t: float) -> list[str]:
         """What to configure on the driver itself, in its own tool's words, computed from what was
         heard on the bus until t and from the rig file (for the dry run; none by default)."""
