@@ -382,7 +382,7 @@ def add_node_parser(sub, name: str, help_: str, realtime_help: str, duration_hel
     p.add_argument("--duration", type=positive_float, help=duration_help)
     p.add_argument("--log", help="log file (.log candump, .blf, .asc, ...)")
     p.add_argument("--driver", choices=sorted(PROFILES), help="motor driver protocol (default: the rig file's, else flexrig)")
-    p.add_argument("--node-id", type=count(0, 62), help="the driver's CAN node ID (odrive; default 3)")
+    p.add_argument("--node-id", type=count(0, 127), help="the driver's CAN node ID (odrive 0-62, cia402 1-127; default 3)")
     add_bus_arguments(p)
     return p
 
@@ -420,7 +420,7 @@ def build_parser() -> Parser:
     s.add_argument("--torque-limit", type=finite_float, help="N m (default 10)")
     s.add_argument("--accumulation", choices=["increment", "rectangular"])
     s.add_argument("--driver", choices=sorted(PROFILES), help="motor driver protocol of the simulated rig (default flexrig)")
-    s.add_argument("--node-id", type=count(0, 62), help="the driver's CAN node ID (odrive; default 3)")
+    s.add_argument("--node-id", type=count(0, 127), help="the driver's CAN node ID (odrive 0-62, cia402 1-127; default 3)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     s.add_argument("--fault", action="append", default=[], metavar="KIND@S[:D]",
                    help="inject a fault at S seconds (for D seconds); repeatable. KIND: " + ", ".join(sorted(KINDS)))

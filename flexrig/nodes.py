@@ -226,12 +226,16 @@ def dry_run(rig: Rig, bus: can.BusABC, listen_s: float, log: str | None = None) 
     """Bring-up check: listen for listen_s seconds and report, per message the firmware needs
     (the driver profile's feedback and each channel's device) and any other it hears, the count,
     measured rate against the DBC cycle time, age and the last decoded value in firmware units.
-    Sends nothing.  ok is False when a required message is missing, stale or too slow."""
+    Sends nothing but what the driver's read-only survey needs (a CiA 402 drive: SDO upload
+    requests, which change nothing on it).  ok is False when a required message is missing,
+    stale or too slow, or the survey says the driver could not arm."""
     port = _port(bus, rig, "FIRMWARE", log, threaded=False)
     try:
-        _, hw = make_firmware(port, rig)
+        _, hw = make_firmware(port, rig, start=False)
         drv = hw.driver
-        required = list(drv.feedback) + sorted({c.message for c in hw.channels})
+        survey, survey_ok = drv.survey(port)  # before listening: its answers are not the listening's
+        requests = port.sent
+        required = [n for n in drv.feedback if n in port.codec.by_name] + sorted({c.message for c in hw.channels})
         seen: dict[str, dict] = {}
         t0 = time.monotonic()
         while (now := time.monotonic()) - t0 < listen_s:
@@ -242,7 +246,7 @@ def dry_run(rig: Rig, bus: can.BusABC, listen_s: float, log: str | None = None) 
                 d = seen.setdefault(name, {"count": 0, "first_s": t})
                 d.update(count=d["count"] + 1, last_s=t, values=values)
         t_end = time.monotonic() - t0
-        rows, ok = [], True
+        rows, ok = [], survey_ok
         wanted = drv.expected_cycles()  # e.g. an ODrive's encoder: every tick, not its factory 10 ms
         for name in required + sorted(set(seen) - set(required)):
             spec = port.codec.spec(name)
@@ -259,9 +263,12 @@ def dry_run(rig: Rig, bus: can.BusABC, listen_s: float, log: str | None = None) 
             if row["required"] and row["status"] != "OK":
                 ok = False
             rows.append(row)
-        problem = drv.problem(t_end)
+        rows += drv.feedback_rows(t_end, listen_s)  # (a profile's own frames outside the DBC: its own verdict in survey_ok)
+        problem = drv.listen_problem(t_end) if hasattr(drv, "listen_problem") else drv.problem(t_end)
+        sent = f"sent {requests} read-only SDO requests" if requests else "sent nothing"
         lines = [f"flexrig firmware --dry-run: listened {t_end:.1f} s as the firmware (driver {drv.name}"
-                 + (f", node {rig.driver.node_id}" if drv.name != "flexrig" else "") + "); sent nothing"]
+                 + (f", node {rig.driver.node_id}" if drv.name != "flexrig" else "") + f"); {sent}"]
+        lines += survey
         lines.append(f"{'message':24s} {'id':6s} {'status':8s} {'count':>6s} {'rate Hz':>9s} {'want Hz':>8s} {'age ms':>8s}  last value")
         for r in rows:
             lines.append(f"{r['message']:24s} {r['id']:6s} {r['status'] + ('' if r['required'] else '*'):8s} {r['count']:6d} "
@@ -277,7 +284,7 @@ def dry_run(rig: Rig, bus: can.BusABC, listen_s: float, log: str | None = None) 
         lines.append("ready to arm: " + ("yes" if ok and not problem else "no" + (f" ({', '.join(bad)} not OK)" if bad else "")))
         ok = ok and not problem
         return ok, {"ok": ok, "listened_s": round(t_end, 3), "driver": drv.name, "driver_problem": problem, "messages": rows, "configure": setup,
-                    "frames_sent": port.sent, "text": "\n".join(lines)}
+                    "survey": survey, "frames_sent": port.sent, "text": "\n".join(lines)}
     finally:
         port.close(stop_logger=True)
 

@@ -262,6 +262,8 @@ class Cia402Driver(DriverProfile):
         self._reset_asked = False
         self.last_cw = 0
         self._arrivals = {i: deque(maxlen=32) for i in TPDO_MAP}  # loop times of the last TPDOs (the dry run's rates)
+        self._heartbeats: deque = deque(maxlen=32)
+        self.node.nmt.add_heartbeat_callback(lambda state: self._heartbeats.append(self.net.t))
 
     # ---- setup checks (at load) ----------------------------------------------------------------
     @staticmethod
@@ -351,7 +353,7 @@ class Cia402Driver(DriverProfile):
             value, index = _interpolation_period(period)
             writes += [("interpolation time period 0x60C2:1", 0x60C2, 1, value), ("interpolation time index 0x60C2:2", 0x60C2, 2, index)]
         if self.torque_limit_nm is not None:
-            writes.append(("max torque 0x6072", MAX_TORQUE, None, self._per_mille(self.mounting.motor_torque_nm(abs(self.torque_limit_nm)))))
+            writes.append(("max torque 0x6072", MAX_TORQUE, None, self._per_mille(abs(self.mounting.motor_torque_nm(self.torque_limit_nm)))))
         for what, index, sub, value in writes:
             self._step(what, lambda i=index, s=sub, v=value: self._write(i, s, v))
         self._step("NMT start (operational)", lambda: setattr(node.nmt, "state", "OPERATIONAL"))
@@ -675,22 +677,40 @@ class Cia402Driver(DriverProfile):
         return lines, ok
 
     def feedback_rows(self, t: float, listened_s: float) -> list[dict]:
-        """The dry run's rows for what the drive sent while it listened: heartbeat, EMCY, TPDOs."""
-        rows = []
+        """The dry run's rows for what the drive sent while it listened: heartbeat and TPDOs.
+        Neither is required before bring-up (it sets the heartbeat, and the TPDOs answer the
+        firmware's SYNC); the survey's verdict is the dry run's."""
+        hb = self._heartbeats
+        period = self.config.heartbeat_ms / 1e3
+        row = {"message": "heartbeat", "id": f"{0x700 + self.node.id:#05x}", "required": False, "count": len(hb),
+               "expected_hz": round(1.0 / period, 3)}
+        if len(hb) > 1:  # (one frame may be the boot-up message)
+            row.update(status="OK", rate_hz=_rate(hb), age_ms=round((t - hb[-1]) * 1e3, 1), value=f"NMT {self.node.nmt.state}")
+        else:
+            row.update(status="SILENT", value="producer heartbeat 0x1017 is off (the bring-up sets heartbeat_ms)")
+        rows = [row]
         for i in TPDO_MAP:
             s = self.sensors[f"TPDO{i}"]
             cob = self.node.tpdo[i].cob_id
-            row = {"message": f"TPDO{i}", "id": f"{cob:#05x}" if cob else "-", "required": True, "count": s.updates,
+            row = {"message": f"TPDO{i}", "id": f"{cob:#05x}" if cob else "-", "required": False, "count": s.updates,
                    "expected_hz": round(1.0 / self.setup.loop_period_s, 3)}
             if s.updates:
-                row.update(status="OK", age_ms=round(s.age(t) * 1e3, 1), value=self.describe(f"TPDO{i}", s.values))
-                if self._arrivals[i] and len(self._arrivals[i]) > 1:
-                    a = self._arrivals[i]
-                    row["rate_hz"] = round((len(a) - 1) / (a[-1] - a[0]), 1) if a[-1] > a[0] else None
+                row.update(status="OK", rate_hz=_rate(self._arrivals[i]), age_ms=round(s.age(t) * 1e3, 1), value=self.describe(f"TPDO{i}", s.values))
             else:
-                row.update(status="SILENT", value="SYNC-driven: none without a SYNC producer; the firmware's SYNC makes one every tick")
+                row.update(status="SILENT", value="SYNC-driven: none without a SYNC; the firmware's SYNC makes one every tick")
             rows.append(row)
         return rows
+
+    def listen_problem(self, t: float) -> str:
+        """What heard while listening forbids arming: an active EMCY (the rest is the survey's)."""
+        if self.node.emcy.active:
+            e = self.node.emcy.active[-1]
+            return f"node {self.node.id} EMCY {e.code:#06x} {error_words(e.code)} (error register {e.register:#04x})"
+        return ""
+
+
+def _rate(times) -> float | None:
+    return round((len(times) - 1) / (times[-1] - times[0]), 1) if len(times) > 1 and times[-1] > times[0] else None
 
 
 def _od_reader(od):
@@ -699,7 +719,7 @@ def _od_reader(od):
 
 def _interpolation_period(period_s: float) -> tuple[int, int]:
     """0x60C2 as (value, index): period = value x 10^index s, value an UNSIGNED8."""
-    for index in range(-6, 1):
+    for index in range(0, -7, -1):  # the largest unit that states it exactly
         value = period_s / 10.0 ** index
         if abs(value - round(value)) < 1e-6 * max(1.0, value) and 1 <= round(value) <= 255:
             return int(round(value)), index
