@@ -257,6 +257,30 @@ def bench_lockstep(seconds: float) -> dict:
     return out
 
 
+def bench_cia402(seconds: float) -> dict:
+    """The CiA 402 profile: its bus load (flexrig's frames less the two it replaces, plus SYNC, the
+    mapped PDOs every period and the heartbeat, with the same worst-case stuffing) at each bit
+    rate, and its lockstep speed beside the flexrig profile's (interleaved runs, medians)."""
+    from hal.drivers import profile_class
+
+    from .rigfile import rig_from_dict
+
+    rig = rig_from_dict({"driver": {"profile": "cia402"}})
+    codec = rig.codec()
+    cls = profile_class("cia402")
+    frames = cls(rig.driver_setup(), rig.firmware.limits.torque_limit_nm, codec).bus_frames()
+    loads = {str(b): round(bus_load(codec, b, exclude=cls.replaces, frames=frames)["percent"], 2) for b in (125_000, 250_000, 500_000, 1_000_000)}
+    flex = load_rig(None)
+    run_embedded(rig, min(seconds, 0.5))  # warm-up
+    rates: dict = {"flexrig": [], "cia402": []}
+    for name, r in (("flexrig", flex), ("cia402", rig), ("flexrig", flex), ("cia402", rig)):
+        t0 = time.perf_counter()
+        run_embedded(r, seconds)
+        rates[name].append(seconds / (time.perf_counter() - t0))
+    return {"cia402_bus_load_pct": loads, "cia402_frames_per_tick": {k: round(1.0 / c, 3) if c else None for k, (_, c) in frames.items()},
+            "lockstep_rtf_bus_cia402": float(np.median(rates["cia402"])), "lockstep_rtf_bus_flexrig_profile": float(np.median(rates["flexrig"]))}
+
+
 def frame_trip_us(rig, n: int = 5000) -> float:
     """One frame's whole way in a lockstep run, median: encode (cantools + E2E), send, the copy
     to the receiver, receive, E2E checks and decode.  Frames per tick times this is the part of a
@@ -349,6 +373,7 @@ def run(quick: bool) -> dict:
     out.update(bench_lockstep(2.0 if q else 10.0))
     out.update(bench_zoh(1.0 if q else 10.0))
     out["bus_load_pct"] = {str(b): round(bus_load(Codec(), b)["percent"], 2) for b in (125_000, 250_000, 500_000, 1_000_000)}
+    out.update(bench_cia402(1.0 if q else 5.0))
     out.update(bench_sweep(200 if q else 1000, 1.0 if q else 10.0))
     out.update(bench_rss(10.0))
     return out
@@ -369,6 +394,9 @@ def format_table(r: dict) -> str:
          f"firmware object {r['lockstep_rtf_direct_firmware']:.1f}x"),
         ("plant stepping, ZOH vs RK45", f"{r['zoh_speedup_vs_rk45']:.0f}x faster, err {r['zoh_max_err']:.1e} rad", f"RK45 err {r['rk45_max_err']:.1e} rad"),
         ("bus load at 1 Mbit/s", f"{r['bus_load_pct']['1000000']} %", "limit 50 %"),
+        ("CiA 402 profile: bus load at 1 Mbit/s", f"{r['cia402_bus_load_pct']['1000000']} %", "SYNC + RPDO1 + TPDO1 + TPDO2 at 1 kHz, heartbeat; limit 50 %"),
+        ("CiA 402 profile: lockstep over the bus", f"{r['lockstep_rtf_bus_cia402']:.1f}x real time",
+         f"flexrig profile {r['lockstep_rtf_bus_flexrig_profile']:.1f}x (same runs, interleaved)"),
         ("sweep", f"{r['sweep_case_ticks_per_s']:.2e} case-ticks/s", f"firmware loop {r['sweep_baseline_case_ticks_per_s']:.2e}"),
         ("flexrig sim peak RSS", f"{r['sim_peak_rss_mb']:.0f} MB", f"imports alone {r['sim_baseline_rss_mb']:.0f} MB"),
     ]

@@ -212,7 +212,8 @@ def cmd_sim(a) -> int:
     from hal.drivers import profile_class
 
     load = bus_load(run.ports["firmware"].codec, getattr(a, "bitrate", None) or rig.bus.bitrate,
-                    exclude=profile_class(rig.driver.profile).replaces, cycles=run.loop.hardware.driver.cycle_overrides())
+                    exclude=profile_class(rig.driver.profile).replaces, cycles=run.loop.hardware.driver.cycle_overrides(),
+                    frames=run.loop.hardware.driver.bus_frames())
     summ.update(faults={"injected": [i.as_dict() for i in injections], "detected": fault_timeline(run.firmware),
                         "reasons": {f.name: w for f, w in run.firmware.fault_reasons.items()}})
     summ.update(arm_refused=run.firmware.refusal or None, driver_problem=run.loop.hardware.driver.problem(run.rig.t) or None)

@@ -14,11 +14,12 @@ def frame_bits(length: int, extended: bool = False) -> int:
 
 
 def bus_load(codec: Codec, bitrate: int, rate_scale: float = 1.0, exclude: tuple[str, ...] = (),
-             cycles: dict[str, float | None] | None = None) -> dict:
+             cycles: dict[str, float | None] | None = None, frames: dict[str, tuple[int, float]] | None = None) -> dict:
     """Bits per second of every cyclic message (but those in exclude: not on this bus, e.g. the
     ones a driver profile replaces), and the total as a percent of bitrate.  cycles: a device's
-    configured cycle times where they are not its DBC's (None: not sent)."""
-    per = {}
+    configured cycle times where they are not its DBC's (None: not sent).  frames: cyclic frames
+    that are not in the DBC, name -> (data bytes, cycle s) (a CANopen drive's SYNC, PDOs, heartbeat)."""
+    per = {name: frame_bits(length) / cyc * rate_scale for name, (length, cyc) in (frames or {}).items()}
     cycles = cycles or {}
     for spec in codec.by_name.values():
         cyc = cycles[spec.name] if spec.name in cycles else spec.cycle_s

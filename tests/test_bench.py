@@ -8,7 +8,8 @@ KEYS = ["tick_us_median", "tick_us_p99", "rt_period_err_us_p99", "rt_baseline_pe
         "lockstep_rtf_bus", "lockstep_rtf_direct", "zoh_speedup_vs_rk45", "zoh_max_err", "rk45_max_err", "bus_load_pct",
         "sweep_case_ticks_per_s", "sim_peak_rss_mb",
         # the baselines beside them
-        "tick_baseline_same_work_us_p99", "tick_host_ref_us_median", "lockstep_rtf_bus_stock_virtual", "lockstep_rtf_direct_firmware"]
+        "tick_baseline_same_work_us_p99", "tick_host_ref_us_median", "lockstep_rtf_bus_stock_virtual", "lockstep_rtf_direct_firmware",
+        "cia402_bus_load_pct", "lockstep_rtf_bus_cia402", "lockstep_rtf_bus_flexrig_profile"]
 
 
 def test_bench_quick_reports_every_key():
@@ -17,7 +18,7 @@ def test_bench_quick_reports_every_key():
     out = json.loads(r.stdout)
     for k in KEYS:
         assert k in out, k
-    assert set(out["bus_load_pct"]) == {"125000", "250000", "500000", "1000000"}
+    assert set(out["bus_load_pct"]) == set(out["cia402_bus_load_pct"]) == {"125000", "250000", "500000", "1000000"}
     assert out["zoh_max_err"] < out["rk45_max_err"]  # exact stepping is more accurate than RK45 at rtol 1e-6
     assert set(out["rt_privileges"]) == {"sched_fifo", "mlockall", "gil_switch_interval_s", "gc_frozen", "gc_disabled"}
     assert out["lockstep_direct_engine"] == "compiled"  # numba is in the test extras, and the paper's case is in scope

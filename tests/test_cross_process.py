@@ -4,6 +4,7 @@ import csv
 import json
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import time
@@ -219,3 +220,41 @@ def test_odrive_firmware_without_a_torque_limit_refuses_to_arm_and_a_signal_stop
     cmds = odrive_commands(tmp_path / "fw.log")
     assert ("Set_Axis_State", {"Axis_Requested_State": 8}) not in cmds  # never engaged
     assert cmds[-2:] == [("Set_Input_Torque", {"Input_Torque": 0.0}), ("Set_Axis_State", {"Axis_Requested_State": 1})]
+
+
+def cia402_frames(log, node=3):
+    """(COB-ID, data) of the CANopen frames the firmware sent in a candump log, in order."""
+    return [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(log))
+            if m.arbitration_id in (0x000, 0x080, 0x200 + node, 0x600 + node)]
+
+
+def test_cia402_rig_and_firmware_processes_regulate_and_stop_the_drive(remote_bus, tmp_path):
+    """The firmware brings the simulated CiA 402 drive up by SDO across processes, walks its power
+    state machine when armed, regulates in cyclic synchronous torque and, at the end of
+    --duration, leaves it with zero torque, disable voltage and NMT pre-operational."""
+    summary = tmp_path / "rig.json"
+    rig = flexrig("rig", "--rig", "examples/cia402.toml", *remote_bus, "--summary", str(summary), "--idle-exit", "3")
+    fw = flexrig("firmware", "--rig", "examples/cia402.toml", *remote_bus, "--duration", "3", "--log", str(tmp_path / "fw.log"))
+    try:
+        deadline = time.monotonic() + 60
+        while (st := ctl(remote_bus, "status", timeout=1.0)).returncode != 0:
+            assert time.monotonic() < deadline, st.stderr
+        armed = ctl(remote_bus, "arm")
+        assert armed.returncode == 0, armed.stdout + armed.stderr
+        fw_out, fw_err = fw.communicate(timeout=180)
+        rig.communicate(timeout=60)
+    finally:
+        for p in (rig, fw):
+            if p.poll() is None:
+                p.kill()
+    assert fw.returncode == 0, fw_err
+    assert json.loads(fw_out)["final_state"] == "RUNNING"
+    s = json.loads(summary.read_text())
+    assert abs(s["final_theta_rad"] - 0.5) < 0.01 and s["tip_overshoot_pct"] < 2.0
+    assert s["driver_status"] == 0x0240  # statusword: switch on disabled (and remote)
+    frames = cia402_frames(tmp_path / "fw.log")
+    assert frames[0] == (0x000, bytes([0x82, 3]))  # NMT reset communication first
+    cws = [struct.unpack_from("<H", d)[0] for i, d in frames if i == 0x203]
+    walk = [c for k, c in enumerate(cws) if k == 0 or c != cws[k - 1]]
+    assert walk[:4] == [0x0000, 0x0006, 0x0007, 0x000F]
+    assert frames[-7:] == [(0x203, bytes(4)), (0x080, b"")] * 3 + [(0x000, bytes([0x80, 3]))]

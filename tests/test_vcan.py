@@ -91,10 +91,11 @@ def ctl_arm():
                           capture_output=True, text=True, timeout=SLOW)
 
 
-def run_pair(tmp_path, rig_args=(), duration="2"):
+def run_pair(tmp_path, rig_args=(), duration="2", rig_file=None):
     summary = tmp_path / "rig.json"
-    rig = flexrig("rig", *IFACE, "--summary", str(summary), "--idle-exit", "20", "--log", str(tmp_path / "rig.log"), *rig_args)
-    fw = flexrig("firmware", *IFACE, "--duration", duration, "--log", str(tmp_path / "fw.log"))
+    file = ("--rig", rig_file) if rig_file else ()
+    rig = flexrig("rig", *file, *IFACE, "--summary", str(summary), "--idle-exit", "20", "--log", str(tmp_path / "rig.log"), *rig_args)
+    fw = flexrig("firmware", *file, *IFACE, "--duration", duration, "--log", str(tmp_path / "fw.log"))
     try:
         wait_for_firmware()
         armed = ctl_arm()
@@ -154,3 +155,15 @@ def test_the_firmware_answers_on_vcan0_and_refuses_to_arm_without_inputs(vcan0, 
     assert fw.returncode == 0, err  # SIGTERM: a clean, safe stop
     assert "arm refused: ENCODER_STALE" in err
     assert json.loads(out)["final_state"] == "IDLE"
+
+
+def test_a_cia402_drive_on_vcan0_is_brought_up_regulates_and_is_left_disabled(vcan0, tmp_path):
+    """examples/cia402.toml over the kernel's CAN: NMT, SDO and the PDO exchange of the simulated
+    CiA 402 drive; at the end zero torque and disable voltage with their SYNCs, then pre-operational."""
+    fw, rig = run_pair(tmp_path, rig_file="examples/cia402.toml")
+    assert fw["final_state"] == "RUNNING" and fw["frames_dropped"] == 0
+    assert abs(rig["final_theta_rad"] - 0.5) < 0.02 and rig["tip_overshoot_pct"] < 2.0
+    assert rig["driver_status"] == 0x0240  # switch on disabled
+    sent = [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(tmp_path / "fw.log"))
+            if m.arbitration_id in (0x000, 0x080, 0x203)]
+    assert sent[0] == (0x000, bytes([0x82, 3])) and sent[-7:] == [(0x203, bytes(4)), (0x080, b"")] * 3 + [(0x000, bytes([0x80, 3]))]

@@ -201,6 +201,10 @@ class DriverProfile(ABC):
         (for the bus load; message -> seconds, None for not sent)."""
         return {}
 
+    def bus_frames(self) -> dict[str, tuple[int, float]]:
+        """Cyclic frames outside the DBC, name -> (data bytes, cycle s), for the bus load."""
+        return {}
+
     def expected_cycles(self) -> dict[str, float | None]:
         """The cycle each feedback message must come at for this firmware (for the dry run's
         rate check), where it is not the DBC's."""

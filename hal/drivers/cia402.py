@@ -72,6 +72,7 @@ TorqueCommand are replaced and dropped); a node ID whose COB-IDs would collide i
 from __future__ import annotations
 
 import math
+import time
 from collections import deque
 from dataclasses import dataclass
 from fractions import Fraction
@@ -116,7 +117,8 @@ WATCHDOG_TICKS = 20  # the drive's RPDO timeout (0x1400:5 event timer): 20 loop 
 STALE_CYCLES = 3  # a TPDO older than 3 of its cycles plus a tick is stale (as the ODrive profile's cyclic messages)
 HEARTBEAT_LOST_PERIODS = 2.0  # heartbeat consumer time: two producer periods (CiA 301: longer than the producer's)
 POWER_STEP_TIMEOUT_S = 0.25  # loop time for each power state machine step to show in the statusword
-SDO_TIMEOUT_S = 1.0  # wall time for a drive to answer an SDO request or the NMT reset (bring-up only)
+SDO_TIMEOUT_S = 1.0  # wall time for a drive to answer an SDO request (bring-up and dry run only)
+BOOT_WAIT_S = 10.0  # wall time the bring-up repeats NMT reset communication (every SDO_TIMEOUT_S) for a boot-up message
 
 # CiA 301 / CiA 402 emergency error codes (the specific ones a drive sends most); others by class (canopen's EmcyError)
 ERROR_CODES = {
@@ -302,8 +304,15 @@ class Cia402Driver(DriverProfile):
     def encoder_step_rad(self) -> float:
         return 2.0 * math.pi * self.units.step_turns / self.mounting.gear_ratio
 
-    def cycle_overrides(self) -> dict[str, float | None]:
-        return {}
+    def bus_frames(self) -> dict[str, tuple[int, float]]:
+        """SYNC, the mapped PDOs (bytes from the mapping) every period, the heartbeat at its time."""
+        period = self.setup.loop_period_s
+        size = lambda objs: sum(len(self.od[i]) for i in objs) // 8  # noqa: E731  (ODVariable lengths are bits)
+        out = {"SYNC": (0, period)}
+        out.update({f"RPDO{i}": (size(objs), period) for i, objs in RPDO_MAP.items()})
+        out.update({f"TPDO{i}": (size(objs), period) for i, objs in TPDO_MAP.items()})
+        out["heartbeat"] = (1, self.config.heartbeat_ms / 1e3)
+        return out
 
     # ---- bring-up (before the loop) -------------------------------------------------------------
     def start(self, port: Port, t: float, serve=None) -> None:
@@ -360,11 +369,17 @@ class Cia402Driver(DriverProfile):
         self._step("first SYNC", self._first_sync)
 
     def _reset_communication(self) -> None:
+        """NMT reset communication until the drive's boot-up message answers (a drive being
+        powered on, or a process still starting, answers the second or third)."""
         node = self.node
-        node.nmt.state = "RESET COMMUNICATION"
-        if not self.net.wait_for(0x700 + node.id, b"\x00", SDO_TIMEOUT_S):
-            raise BringUpError(f"bring-up of node {node.id}: NMT reset communication: no boot-up message (0x{0x700 + node.id:03x}) within "
-                               f"{SDO_TIMEOUT_S} s: check the drive's power, bit rate ({self.setup.bus_bitrate} bit/s) and node ID")
+        deadline = time.monotonic() + BOOT_WAIT_S
+        while True:
+            node.nmt.state = "RESET COMMUNICATION"
+            if self.net.wait_for(0x700 + node.id, b"\x00", min(SDO_TIMEOUT_S, max(0.0, deadline - time.monotonic()))):
+                return
+            if time.monotonic() >= deadline:
+                raise BringUpError(f"bring-up of node {node.id}: NMT reset communication: no boot-up message (0x{0x700 + node.id:03x}) within "
+                                   f"{BOOT_WAIT_S} s: check the drive's power, bit rate ({self.setup.bus_bitrate} bit/s) and node ID")
 
     def _check_identity(self) -> None:
         node, od = self.node, self.od
