@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hal.bus import Port, Schedule
-from hal.drivers import Mounting
+from hal.drivers import PROFILES, Mounting
 
 from .direct import ZohPlant
 from .injection import DELAY_TICKS, FLOOD_PER_TICK, NOISE_BURST_USTRAIN, Injection
@@ -27,6 +27,7 @@ from .model import PlantModel
 from .cia402_sim import SimCia402
 from .cia402_sim import sim_config as cia402_sim_config
 from .odrive_sim import SimODrive, sim_config
+from .params import ParameterError, check_count, check_finite, check_positive
 
 SENSOR_TX = ["StrainSample", "TipAccel"]
 DRIVER_STATUS = {"DISABLED": 0, "ENABLED": 1, "WATCHDOG_TRIPPED": 2, "FAULT": 3}  # DBC VAL_ DriverStatus
@@ -50,6 +51,20 @@ class DriverConfig:
     odrive_config: object | None = None  # odrive: what was set on the drive with odrivetool (hal.drivers.odrive_config.ODriveConfig)
     cia402_config: object | None = None  # cia402: the drive's EDS/DCF and heartbeat (hal.drivers.cia402.Cia402Config)
 
+    def __post_init__(self) -> None:
+        if self.profile not in PROFILES:
+            raise ParameterError(f"driver profile must be one of {', '.join(PROFILES)}, got {self.profile!r}")
+        check_count("node_id", self.node_id, 0)  # (its range is the profile's: checked with its IDs)
+        check_positive("driver torque_limit_nm", self.torque_limit_nm, "N m")
+        check_positive("watchdog_s", self.watchdog_s, "s", allow_zero=self.profile != "flexrig")  # the flexrig driver's cannot be disabled
+        check_positive("velocity_noise_rad_s", self.velocity_noise_rad_s, "rad/s RMS", allow_zero=True)
+        if self.firmware not in ("0.5", "0.6"):
+            raise ParameterError(f"driver firmware must be \"0.5\" or \"0.6\" (the ODrive's firmware version), got {self.firmware!r}")
+        if self.velocity_limit_turns_s is not None:
+            check_positive("velocity_limit_turns_s", self.velocity_limit_turns_s, "turns/s")
+        check_positive("torque_tolerance_nm", self.torque_tolerance_nm, "N m")
+        check_positive("torque_tolerance_s", self.torque_tolerance_s, "s")
+
 
 @dataclass(frozen=True)
 class GaugeConfig:
@@ -64,6 +79,15 @@ class GaugeConfig:
     drift_ustrain_per_s: float = 0.01  # warm-up drift of bridge and amplifier (36 microstrain an hour)
     latency_samples: int = 0
 
+    def __post_init__(self) -> None:
+        check_positive("gauge location_m", self.location_m, "m", allow_zero=True)  # (its end is the beam's: the rig checks)
+        check_positive("neutral_axis_m", self.neutral_axis_m, "m")
+        check_positive("adc_step_ustrain", self.adc_step_ustrain, "microstrain")
+        check_positive("noise_ustrain", self.noise_ustrain, "microstrain RMS", allow_zero=True)
+        check_finite("bias_ustrain", self.bias_ustrain, "microstrain")
+        check_finite("drift_ustrain_per_s", self.drift_ustrain_per_s, "microstrain/s")
+        check_count("latency_samples", self.latency_samples, 0, unit="samples")
+
 
 @dataclass(frozen=True)
 class AccelConfig:
@@ -73,6 +97,12 @@ class AccelConfig:
     noise_m_s2: float = 0.0
     bias_m_s2: float = 0.2  # zero-g offset
     latency_samples: int = 0
+
+    def __post_init__(self) -> None:
+        check_positive("range_m_s2", self.range_m_s2, "m/s^2")
+        check_positive("noise_m_s2", self.noise_m_s2, "m/s^2 RMS", allow_zero=True)
+        check_finite("bias_m_s2", self.bias_m_s2, "m/s^2")
+        check_count("latency_samples", self.latency_samples, 0, unit="samples")
 
 
 class HubDriver:
