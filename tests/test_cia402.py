@@ -126,7 +126,7 @@ def test_every_node_id_whose_cob_ids_miss_flexrigs_loads_and_the_others_are_refu
         assert "\n" not in msg and f"{clash[0]:#05x}" in msg and ids[clash[0]] in msg and cob_ids(n)[clash[0]] in msg
     assert {n for n in range(1, 128) if set(cob_ids(n)) & set(ids)} == {16, 17}  # RPDO1 on GainConfig, GainConfigKf
     for bad in (0, 128, True, "3"):
-        with pytest.raises(RigFileError, match=r"node_id must be (an integer in \[1, 127\]|a number)"):
+        with pytest.raises(RigFileError, match=r"node_id must be (an integer in \[1, 127\]|an integer >= 0|a number)"):
             rig_from_dict({"driver": {"profile": "cia402", "node_id": bad}})
 
 
