@@ -51,8 +51,8 @@ from hal.drivers.cia402 import GENERIC_EDS, Cia402Config, Cia402ConfigError
 SOD, RTSO, SO, OE, QSA, FRA, FAULT = ("SWITCH ON DISABLED", "READY TO SWITCH ON", "SWITCHED ON", "OPERATION ENABLED",
                                       "QUICK STOP ACTIVE", "FAULT REACTION ACTIVE", "FAULT")
 CST = OperationMode.CYCLIC_SYNCHRONOUS_TORQUE
-VOLTAGE_ENABLED, REMOTE, FOLLOWS_COMMAND = 0x0010, 0x0200, 0x1000  # statusword bits 4, 9, 12 (CSx: drive follows the command value)
-NMT_RESET_NODE, NMT_RESET_COMM, NMT_START, NMT_PREOP, NMT_STOP = 0x81, 0x82, 0x01, 0x80, 0x02
+VOLTAGE_ENABLED, REMOTE, FOLLOWS_COMMAND = 1 << 4, 1 << 9, 1 << 12  # statusword bits 4, 9, 12 (CSx: drive follows the command value)
+NMT_RESET_NODE, NMT_RESET_COMM, NMT_START, NMT_PREOP, NMT_STOP = 0x81, 0x82, 1, 0x80, 2
 ABORT_VALUE_RANGE, ABORT_VALUE_HIGH = 0x06090030, 0x06090031
 ERROR_REGISTER_BITS = {0x2: 0x02, 0x3: 0x04, 0x4: 0x08, 0x8: 0x10}  # 0x1001: current, voltage, temperature, communication (by the code's class)
 
@@ -257,7 +257,7 @@ class SimCia402:
         self.state = FRA
         self.torque_raw = 0
         self.error_code = code
-        self.error_register = 0x01 | ERROR_REGISTER_BITS.get(code >> 12, 0)
+        self.error_register = 1 | ERROR_REGISTER_BITS.get(code >> 12, 0)  # bit 0: generic error
         self.emcys_sent.append(code)
         if self.net is not None:
             self.net.t = self.t

@@ -65,9 +65,8 @@ Dry run (survey()): SDO upload requests only, which read and change nothing in t
 the firmware's, so a drive that nobody else SYNCs sends no TPDO: the dry run lists their mapping
 and transmission type and says so.
 
-Bus coexistence: the drive's COB-IDs (NMT 0x000, SYNC 0x080, EMCY 0x080 + node, TPDO1-4 0x180/
-0x280/0x380/0x480 + node, RPDO1-4 0x200/0x300/0x400/0x500 + node, SDO 0x580/0x600 + node,
-heartbeat 0x700 + node) must miss every flexrig.dbc ID left on the bus (MotorFeedback and
+Bus coexistence: the drive's COB-IDs in CiA 301's predefined connection set (function code << 7 |
+node: NMT 0, SYNC and EMCY 1, TPDO1-4 3/5/7/9, RPDO1-4 4/6/8/10, SDO 11/12, heartbeat 14) must miss every flexrig.dbc ID left on the bus (MotorFeedback and
 TorqueCommand are replaced and dropped); a node ID whose COB-IDs would collide is refused at load."""
 from __future__ import annotations
 
@@ -144,13 +143,19 @@ def error_words(code: int) -> str:
     return f"{cls.lower()} error (code not in CiA 301/402's common list)" if cls else "unknown error code"
 
 
+# CiA 301 predefined connection set: COB-ID = function code << 7 | node ID
+FUNCTION_CODES = {"EMCY": 1, "TPDO1": 3, "RPDO1": 4, "TPDO2": 5, "RPDO2": 6, "TPDO3": 7, "RPDO3": 8, "TPDO4": 9, "RPDO4": 10,
+                  "SDO (drive->firmware)": 11, "SDO (firmware->drive)": 12, "heartbeat": 14}
+
+
+def cob_id(service: str, node: int) -> int:
+    return FUNCTION_CODES[service] << 7 | node
+
+
 def cob_ids(node: int) -> dict[int, str]:
-    """Every COB-ID a CiA 402 drive at `node` uses in the predefined connection set, and the master's."""
-    ids = {0x000: "NMT", SYNC_COB_ID: "SYNC", 0x080 + node: "EMCY", 0x580 + node: "SDO (drive->firmware)",
-           0x600 + node: "SDO (firmware->drive)", 0x700 + node: "heartbeat"}
-    for i in range(4):
-        ids[0x180 + 0x100 * i + node] = f"TPDO{i + 1}"
-        ids[0x200 + 0x100 * i + node] = f"RPDO{i + 1}"
+    """Every COB-ID a CiA 402 drive at `node` uses in the predefined connection set, and the master's (NMT, SYNC)."""
+    ids = {0: "NMT", SYNC_COB_ID: "SYNC"}
+    ids.update({cob_id(name, node): name for name in FUNCTION_CODES})
     return ids
 
 
@@ -443,10 +448,10 @@ class Cia402Driver(DriverProfile):
         node, n = self.node, self.node.id
         node.tpdo.read()
         node.rpdo.read()
-        for maps, wanted, base in ((node.rpdo, RPDO_MAP, 0x200), (node.tpdo, TPDO_MAP, 0x180)):
+        for maps, wanted, kind in ((node.rpdo, RPDO_MAP, "RPDO"), (node.tpdo, TPDO_MAP, "TPDO")):
             for i, pdo in maps.map.items():
                 pdo.clear()
-                pdo.cob_id = base + 0x100 * (i - 1) + n
+                pdo.cob_id = cob_id(f"{kind}{i}", n) if i <= 4 else pdo.predefined_cob_id or pdo.cob_id
                 pdo.enabled = i in wanted
                 for index in wanted.get(i, ()):
                     pdo.add_variable(index)
