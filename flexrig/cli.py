@@ -465,7 +465,7 @@ def add_node_parser(sub, name: str, help_: str, realtime_help: str, duration_hel
     p.add_argument("--log", help="log file (.log candump, .blf, .asc, ...)")
     add_log_split_options(p)
     p.add_argument("--driver", choices=sorted(PROFILES), help="motor driver protocol (default: the rig file's, else flexrig)")
-    p.add_argument("--node-id", type=integer, help="the driver's CAN node ID (odrive; default 3)")
+    p.add_argument("--node-id", type=integer, help="the driver's CAN node ID (odrive 0-62, cia402 1-127; default 3)")
     add_bus_arguments(p)
     return p
 
@@ -507,7 +507,7 @@ def build_parser() -> Parser:
     s.add_argument("--torque-limit", type=number, help="N m (default 10)")
     s.add_argument("--accumulation", choices=["increment", "rectangular"])
     s.add_argument("--driver", choices=sorted(PROFILES), help="motor driver protocol of the simulated rig (default flexrig)")
-    s.add_argument("--node-id", type=integer, help="the driver's CAN node ID (odrive; default 3)")
+    s.add_argument("--node-id", type=integer, help="the driver's CAN node ID (odrive 0-62, cia402 1-127; default 3)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
     add_log_split_options(s)
     s.add_argument("--fault", action="append", default=[], metavar="KIND@S[:D]",

@@ -49,10 +49,13 @@ def make_driver_profile(rig: Rig, codec: Codec):
     return profile_class(rig.driver.profile)(rig.driver_setup(), rig.firmware.limits.torque_limit_nm, codec)
 
 
-def make_firmware(port: Port, rig: Rig) -> tuple[Firmware, FirmwareBus]:
+def make_firmware(port: Port, rig: Rig, start: bool = True, serve: Callable[[], None] | None = None) -> tuple[Firmware, FirmwareBus]:
     """The firmware and its bus side; the joint encoder's step (for the plausibility checks) is the
-    driver profile's."""
+    driver profile's.  With start, the driver is brought up first (a CANopen drive's NMT, SDO and
+    PDO mapping, before the loop's first tick; serve: a one-process run's rig, which answers)."""
     driver = make_driver_profile(rig, port.codec)
+    if start:
+        driver.start(port, 0.0, serve)
     limits = replace(rig.firmware.limits, encoder_step_rad=driver.encoder_step_rad())
     fw = Firmware(replace(rig.firmware, limits=limits))
     return fw, FirmwareBus(port, rig.channel_sources(), fw.handle, fw.status, driver=driver)
@@ -82,6 +85,26 @@ class SendOnlyPort:
 
     def close(self) -> None:
         pass
+
+
+class Lockstep:
+    """The rig's loop and the firmware's on one simulated clock, ticked in that order each period:
+    the rig takes the torque sent at t_{k-1}, steps to t_k and publishes the frames of t_k; the
+    firmware reads them and sends its torque."""
+
+    def __init__(self, node: RigNode, fw: Firmware, hw: FirmwareBus, rate_hz: float, keep: int | None = None):
+        self.clock = SimulatedClock()
+        self.rig = Loop(node, node, self.clock, rate_hz, keep=1)
+        self.firmware = Loop(fw, hw, self.clock, rate_hz, keep=keep)
+        self.period = self.firmware.period
+
+    def tick(self):
+        self.rig.tick()
+        return self.firmware.tick()
+
+    def run(self, ticks: int) -> None:
+        for _ in range(ticks):
+            self.tick()
 
 
 class FaultTimeline:
@@ -182,11 +205,10 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
     stream = None
     try:
         node = make_rig(ports["rig"], rig, injections)
-        fw, hw = make_firmware(ports["firmware"], rig)
+        fw, hw = make_firmware(ports["firmware"], rig, serve=lambda: node.advance_to(node.t))  # (the rig answers the bring-up at t = 0)
         fw.record = history
-        clock = SimulatedClock()
-        rig_loop = Loop(node, node, clock, rig.run.rate_hz, keep=1)
-        loop = Loop(fw, hw, clock, rig.run.rate_hz, keep=None if history else 10_000)
+        lockstep = Lockstep(node, fw, hw, rig.run.rate_hz, keep=None if history else 10_000)
+        loop, clock = lockstep.firmware, lockstep.clock
         g = fw.gains
         observer = RegulationObserver(node.model, g.kp_nm_per_rad, g.kf, started=lambda: fw.running_since, setpoint=lambda: fw.theta_f,
                                       controller=lambda: fw.law_state.integrals, dt=loop.period)
@@ -212,8 +234,7 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
             while t_run is not None and estops and k * loop.period + 1e-12 >= estops[0] + t_run:  # the operator's E-stop, as `flexrig ctl estop`
                 estops.pop(0)
                 ports["operator"].send("EStop", {"EStopActive": 1}, k * loop.period, repeat=3)
-            rig_loop.tick()
-            cmd = loop.tick()
+            cmd = lockstep.tick()
             timeline.observe(clock.now(), int(cmd.faults))
             if stream is not None:
                 stream.write(fw.last_record, loop.stats.last())
@@ -222,7 +243,7 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
                 progress(min(1.0, done / ticks))
             if done >= ticks:
                 break
-        rig_loop.tick()  # the plant takes the last command
+        lockstep.rig.tick()  # the plant takes the last command
         node.finish()
         wall = time.perf_counter() - t0
         if progress:
@@ -246,7 +267,7 @@ def regulation_ticks(fw: Firmware, loop: Loop) -> int:
 
 def frame_counts(ports: dict) -> dict:
     sent = sum(p.sent for p in ports.values())
-    received = sum(p.rx.stats.accepted for p in ports.values())
+    received = sum(p.rx.stats.accepted + getattr(p, "tapped", 0) for p in ports.values())  # (tapped: CANopen frames, decoded by canopen)
     dropped = {}
     for p in ports.values():
         for k, v in p.rx.stats.dropped.items():
@@ -275,7 +296,7 @@ def sim_summary(run: EmbeddedRun, rig: Rig, injections: tuple, out: Path) -> dic
     summ = summary(run, rig.run.rate_hz, frame_counts(run.ports))
     driver = run.loop.hardware.driver
     load = bus_load(run.ports["firmware"].codec, rig.bus.bitrate, exclude=profile_class(rig.driver.profile).replaces,
-                    cycles=driver.cycle_overrides())
+                    cycles=driver.cycle_overrides(), frames=driver.bus_frames())
     fw = run.firmware
     summ.update(faults={"injected": [i.as_dict() for i in injections], "detected": run.timeline.report(fw.running_since),
                         "reasons": {f.name: w for f, w in fw.fault_reasons.items()}})

@@ -49,6 +49,8 @@ class RigNode:
         self.dt = dt
         self.driver_cfg = driver
         self.driver = make_driver(driver, mounting, port.codec, bus_bitrate)
+        if hasattr(self.driver, "attach"):  # a drive with its own protocol stack (CANopen) joins the port itself
+            self.driver.attach(port)
         self.rng = np.random.default_rng(seed)
         self.strain = StrainAmp(gauges, model, self.rng)
         self.accel = TipAccelerometer(accel, model, self.rng)
@@ -136,6 +138,8 @@ class RigNode:
                 continue
             self.driver.on_frame(name, v, self.t)
             n += name == cmd
+        if hasattr(self.driver, "take_syncs"):  # a SYNC-driven drive's cycles (its frames went to its own stack)
+            n += self.driver.take_syncs()
         self.commands_taken = n
         if self.enabled_at is None and self.driver.enabled:
             self.enabled_at = self.t  # before the first enabled step
@@ -166,6 +170,8 @@ class RigNode:
         names = list(dict.fromkeys(self._every_step + due)) if force else due
         for name in names:
             self._emit(name, *self.port.codec.encode(name, self._at_full_scale(name, self.sample(name))))
+        if hasattr(self.driver, "publish"):  # a SYNC-driven drive answers the SYNCs it took, sampled now
+            self.driver.publish(self.t, self.plant.theta, self.plant.thetadot)
         if not self.faults:
             return
         if self.faults.on("flood", self.t):

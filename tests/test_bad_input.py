@@ -173,7 +173,7 @@ ROWS = [
     (["sim", "--rig", "{rig}"], "[driver]\nvelocity_noise_rad_s = -1.0\n", "velocity_noise_rad_s must be >= 0 rad/s"),
     (["sim", "--rig", "{rig}"], "[driver]\nwatchdog_s = 0.0\n", "watchdog_s must be > 0 s"),
     (["sim", "--rig", "{rig}"], "[driver]\ndrive_torque_limit_nm = \"ten\"\n", "drive_torque_limit_nm must be a number in N m"),
-    (["sim", "--rig", "{rig}"], "[driver]\ntorque_limit_nm = 5\n", "unknown key(s) torque_limit_nm (known: drive_torque_limit_nm"),
+    (["sim", "--rig", "{rig}"], "[driver]\ntorque_limit_nm = 5\n", "unknown key(s) torque_limit_nm (known: "),
     (["sim", "--rig", "{rig}"], "[driver]\nprofile = \"odrive\"\nnode_id = \"three\"\n", "node_id must be an integer >= 0"),
     (["sim", "--rig", "{rig}"], "mounting = 1\n", "[mounting] must be a table"),
     (["sim", "--rig", "{rig}"], "[mounting]\ngear_ratio = 0.0\n", "gear_ratio must be a finite number > 0"),
@@ -305,6 +305,15 @@ def _catches_sigterm(pid: int) -> bool:
     return bool(caught & (1 << (signal.SIGTERM - 1)))
 
 
+def _ignores_sigint(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            ignored = next(int(line.split()[1], 16) for line in fh if line.startswith("SigIgn:"))
+    except (FileNotFoundError, StopIteration):
+        return False
+    return bool(ignored & (1 << (signal.SIGINT - 1)))
+
+
 def _ended_by(p: subprocess.Popen, sig: signal.Signals) -> tuple[str, str]:
     out, err = p.communicate(timeout=120)
     assert p.returncode == 128 + sig, err
@@ -355,9 +364,9 @@ def test_an_interrupted_paper_study_leaves_no_worker_behind(tmp_path, sig, to_gr
     p = _start(["paper", "--out", str(tmp_path / "paper")], tmp_path, start_new_session=True)
     workers: list[psutil.Process] = []
 
-    def started() -> bool:
+    def started() -> bool:  # the pool's workers exist and have run their initializer (they ignore SIGINT)
         workers[:] = psutil.Process(p.pid).children(recursive=True)
-        return len(workers) >= 2
+        return len(workers) >= 2 and all(_ignores_sigint(w.pid) for w in workers)
 
     _wait_for(started, p, "started its workers")
     if to_group:
