@@ -1,0 +1,225 @@
+/* The strain-feedback firmware in C: the same firmware as firmware_model/ (the specification)
+ * with its bus side (hal/firmware_io.py, hal/codec.py, the flexrig driver profile), unit for
+ * unit, tested back to back against it (tests/test_firmware_c.py).
+ *
+ * One struct holds all state (no heap, no statics, fixed-size arrays); one tick function runs
+ * read -> update -> write over the frames received since the last tick and produces the frames
+ * to send.  The loop's clock is outside: the caller passes the loop time t and the sample
+ * interval period as firmware_model.loop.Loop does. */
+#ifndef FW_H
+#define FW_H
+
+#include "fw_types.h"
+#include "fw_gen.h"
+
+#define FW_MAX_CHANNELS 3u /* FwAccum carries three accumulators, GainConfig(Kf) three gains */
+#define FW_MAX_TX 8u       /* frames one tick can send: the torque and the three status messages */
+
+/* Where a channel's f comes from (the rig's wiring, hal.ports.ChannelSource). */
+enum { FW_SRC_STRAIN0 = 0, FW_SRC_STRAIN1 = 1, FW_SRC_TIP_ACCEL = 2, FW_SRC_COUNT };
+enum { FW_ACC_INCREMENT = 0, FW_ACC_RECTANGULAR = 1 };
+
+typedef struct {
+    fw_real_t kf;      /* N m / (rad unit(f)^2) */
+    fw_real_t range_f; /* |f| beyond this is out of range (may be +inf: none) */
+    fw_real_t scale;   /* f = signal value * scale (SI units of f) */
+    uint8_t source;    /* FW_SRC_* */
+    uint8_t has_status;/* the device's status signal must read OK */
+} fw_channel_cfg_t;
+
+/* firmware_model.config.FirmwareConfig, every field in the unit its name says. */
+typedef struct {
+    fw_real_t kp_nm_per_rad;
+    fw_real_t kv_nms_per_rad;
+    fw_real_t torque_limit_nm; /* used when has_torque_limit */
+    fw_real_t theta_min_rad;
+    fw_real_t theta_max_rad;
+    fw_real_t theta_f_rad;
+    fw_time_t max_input_age_s;
+    fw_time_t channel_fade_s;
+    fw_time_t channel_recover_s;
+    fw_time_t driver_ready_timeout_s;
+    uint32_t overrun_fault_count;
+    uint32_t bus_fault_ticks; /* hal.firmware_io.FirmwareBus.bus_fault_ticks */
+    uint8_t has_torque_limit;
+    uint8_t accumulation; /* FW_ACC_* */
+    uint8_t n_channels;
+    fw_channel_cfg_t channels[FW_MAX_CHANNELS];
+} fw_config_t;
+
+/* firmware_model.law.LawState */
+typedef struct {
+    fw_real_t integrals[FW_MAX_CHANNELS];
+    fw_real_t prev_f[FW_MAX_CHANNELS];
+    fw_real_t terms[FW_MAX_CHANNELS]; /* kf_i f_i I_i of the previous tick */
+    fw_real_t prev_theta;
+    fw_real_t prev_thetadot;
+    bool active[FW_MAX_CHANNELS]; /* in service on the previous tick */
+    bool primed;
+} fw_law_state_t;
+
+/* firmware_model.law.LawOutput */
+typedef struct {
+    fw_real_t tau_raw_nm;
+    fw_real_t tau_nm;
+    fw_real_t v_ctrl;
+    fw_real_t dt_margin;
+    bool saturated;
+    bool valid;
+} fw_law_out_t;
+
+/* firmware_model.firmware.Inputs: the latest samples and their ages at the tick's start. */
+typedef struct {
+    fw_real_t theta_rad;
+    fw_real_t thetadot_rad_s;
+    fw_real_t f[FW_MAX_CHANNELS];
+    fw_time_t joint_age_s;
+    fw_time_t f_age_s[FW_MAX_CHANNELS];
+    bool joint_seen; /* false: never received (the model's NaN) */
+    bool f_seen[FW_MAX_CHANNELS];
+    bool f_valid[FW_MAX_CHANNELS];
+    bool driver_fault;
+    bool driver_ready;
+    bool bus_fault;
+} fw_inputs_t;
+
+/* hal.ports.SensorPort: the latest sample of one device and the loop time it was first seen. */
+typedef struct {
+    fw_time_t seen_t;
+    uint32_t updates;
+    bool seen;
+} fw_port_t;
+
+/* hal.codec.E2EStats (dropped[] indexed by FWG_DROP_*) */
+typedef struct {
+    uint32_t received;
+    uint32_t accepted;
+    uint32_t ignored;
+    uint32_t lost;
+    uint32_t dropped[FWG_DROP_COUNT];
+} fw_e2e_stats_t;
+
+/* Why the last arm request was refused (firmware_model's Firmware.refusal, as a code). */
+enum { FW_REFUSAL_NONE = 0, FW_REFUSAL_NO_TORQUE_LIMIT = 1, FW_REFUSAL_INPUTS = 2, FW_REFUSAL_DRIVER_TIMEOUT = 3 };
+
+/* The last tick as firmware_model.telemetry.TickRecord has it. */
+typedef struct {
+    fw_time_t t_s;
+    fw_real_t theta_rad;
+    fw_real_t thetadot_rad_s;
+    fw_real_t f[FW_MAX_CHANNELS];
+    fw_real_t integrals[FW_MAX_CHANNELS];
+    fw_real_t tau_raw_nm;
+    fw_real_t tau_nm;
+    fw_real_t v_ctrl;
+    fw_real_t dt_margin;
+    fw_real_t setpoint_rad;
+    uint16_t faults;
+    uint8_t state;
+    uint8_t has_out;    /* the law ran (else tau_raw 0, v_ctrl and dt_margin are the model's NaN) */
+    uint8_t joint_seen; /* else theta, thetadot are the model's NaN */
+    uint8_t f_seen;     /* bit i: f[i] is a number (else NaN) */
+} fw_record_t;
+
+typedef struct {
+    fw_config_t cfg; /* the gains in it change with an accepted GainConfig */
+
+    /* the controller (firmware_model.firmware.Firmware) */
+    uint8_t state;       /* FWG_STATE_* */
+    uint8_t last_result; /* FWG_RESULT_* */
+    uint16_t faults;     /* latched flags */
+    uint16_t active_causes;
+    uint16_t channel_flags;
+    bool ticked;
+    bool all_in_service;
+    bool ch_active[FW_MAX_CHANNELS];
+    bool ch_has_since[FW_MAX_CHANNELS];
+    fw_time_t ch_dropped_at[FW_MAX_CHANNELS];
+    fw_time_t ch_healthy_since[FW_MAX_CHANNELS];
+    fw_law_state_t law;
+    fw_law_out_t out;
+    bool has_out;
+    fw_real_t last_theta;
+    bool last_theta_seen;
+    fw_real_t last_tau;
+    bool has_armed_at;
+    fw_time_t armed_at;
+    uint32_t overruns;
+    uint8_t refusal; /* FW_REFUSAL_* */
+    uint16_t refusal_flags;
+
+    /* the bus side (hal.firmware_io.FirmwareBus with the flexrig driver profile) */
+    fw_port_t joint_port, strain_port, accel_port;
+    struct flexrig_motor_feedback_t joint_msg;
+    struct flexrig_strain_sample_t strain_msg;
+    struct flexrig_tip_accel_t accel_msg;
+    fw_real_t staged_kf[2];
+    bool staged_kf_set;
+    uint8_t op_counter_echo;
+    uint32_t requests;
+    uint32_t failed_ticks;
+    fw_time_t status_due[FWG_N_STATUS];
+    uint8_t tx_counter[FWG_N_MESSAGES];
+    uint8_t rx_last[FWG_N_MESSAGES];
+    bool rx_has_last[FWG_N_MESSAGES];
+    fw_e2e_stats_t e2e;
+    uint32_t sent;
+
+    fw_inputs_t in;
+    fw_record_t rec;
+} fw_t;
+
+void fw_init(fw_t *fw, const fw_config_t *cfg);
+void fw_boot(fw_t *fw);
+
+/* read -> update -> write: returns the number of frames written to tx (at most max_tx). */
+size_t fw_tick(fw_t *fw, fw_time_t t, fw_time_t period, const fw_frame_t *rx, size_t n_rx, fw_frame_t *tx, size_t max_tx);
+
+/* The read phase alone for one frame (cross-process lockstep takes frames between ticks). */
+void fw_receive(fw_t *fw, fw_time_t t, const fw_frame_t *frame);
+
+/* After the tick's frames were handed to the bus: did the torque frame (tx[0]) go out? */
+void fw_tx_result(fw_t *fw, bool torque_sent);
+
+/* The loop owner's overrun notice (firmware_model Firmware.note_overruns). */
+void fw_note_overruns(fw_t *fw, uint32_t consecutive);
+
+/* Zero torque, drive disabled, three times (FlexrigDriver.safe_stop); returns frames written. */
+size_t fw_safe_stop(fw_t *fw, fw_frame_t *tx, size_t max_tx);
+
+/* Frames seen per sensor port (the lockstep pacing counts updates). */
+uint32_t fw_port_updates(const fw_t *fw, int which);
+
+/* What the host binding reads after a tick (firmware_model's Firmware and Status fields). */
+typedef struct {
+    fw_real_t kp_nm_per_rad;
+    fw_real_t kv_nms_per_rad;
+    fw_real_t kf[FW_MAX_CHANNELS];
+    fw_real_t theta_f_rad;
+    fw_real_t integrals[FW_MAX_CHANNELS];
+    fw_real_t v_ctrl;    /* 0 unless the law ran and was valid (Status) */
+    fw_real_t dt_margin; /* likewise */
+    fw_real_t tau_nm;
+    fw_real_t theta_rad; /* valid when theta_seen */
+    uint32_t overruns;
+    uint32_t requests;
+    uint16_t faults;        /* latched */
+    uint16_t channel_flags; /* now */
+    uint16_t refusal_flags;
+    uint8_t state;
+    uint8_t last_result;
+    uint8_t active_channels;
+    uint8_t refusal;
+    uint8_t op_counter_echo;
+    uint8_t theta_seen;
+    uint8_t ch_active; /* bit i: channel i in service */
+} fw_view_t;
+
+void fw_view(const fw_t *fw, fw_view_t *v);
+const fw_record_t *fw_last_record(const fw_t *fw);
+const fw_e2e_stats_t *fw_e2e_stats(const fw_t *fw);
+
+/* sizeof of the ABI structs, for the host binding's layout check. */
+size_t fw_abi_size(int which);
+
+#endif
