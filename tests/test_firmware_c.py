@@ -1,0 +1,186 @@
+"""The C firmware (host build, double) back to back against the model: the same frames in, the
+same frames out, byte for byte, every tick; and the same per-tick records bit for bit.
+
+Vectors are recorded from the Python firmware in `flexrig sim`'s embedded runs (the paper's
+five cases, every fault kind), then mutated (fuzzing) or extended with operator requests
+(hypothesis); the model is replayed on the same frames wherever the stream was changed."""
+from __future__ import annotations
+
+import dataclasses
+import random
+import subprocess
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from firmware_c.engine import available
+
+NO_C = available()
+pytestmark = pytest.mark.skipif(bool(NO_C), reason=f"no C firmware here: {NO_C}")
+
+from firmware_c.vectors import (Tick, Vector, first_difference, operator_frames, record_embedded, replay_c,  # noqa: E402
+                                replay_model, same_records)
+from flexrig.cli import build_parser, rig_from_args  # noqa: E402
+from hal.codec import Codec, profile2_crc  # noqa: E402
+from sim_plant.injection import KINDS, Injection  # noqa: E402
+from sim_plant.paper import CASES  # noqa: E402
+
+
+def sim_rig(*args: str):
+    return rig_from_args(build_parser().parse_args(["sim", *args]))
+
+
+def assert_back_to_back(vec: Vector, expected: list | None = None, records: list | None = None) -> None:
+    """C against the model: every transmitted frame and every record."""
+    exp = expected if expected is not None else [tk.tx for tk in vec.ticks]
+    got, c_records = replay_c(vec)
+    assert not (msg := first_difference(exp, got, vec.ticks)), f"{vec.name}: {msg}"
+    assert not (msg := same_records(records if records is not None else vec.records, c_records)), f"{vec.name}: {msg}"
+
+
+_RECORDED: dict = {}
+
+
+def recorded(name: str, rig, duration_s: float, injections: tuple = ()) -> Vector:
+    key = (name, duration_s)
+    if key not in _RECORDED:
+        _RECORDED[key] = record_embedded(name, rig, duration_s, injections)
+    return _RECORDED[key]
+
+
+# ---- the paper's five cases -------------------------------------------------------------------
+@pytest.mark.parametrize("case", list(CASES))
+def test_paper_case_byte_identical(case):
+    kp, kv, kf = CASES[case]
+    vec = recorded(case, sim_rig("--kp", str(kp), "--kv", str(kv), "--kf", str(kf)), 10.0)
+    assert len(vec.ticks) == 10_000 and vec.records[-1].state == 3  # the whole run, ending RUNNING
+    assert_back_to_back(vec)
+
+
+def test_replaying_the_model_reproduces_its_live_run():
+    """The harness itself: the model replayed on the recorded frames sends what it sent live,
+    so a replay's output is the model's answer to a changed stream."""
+    vec = recorded("kf500", sim_rig(), 2.0)
+    out, records = replay_model(vec)
+    assert not first_difference([tk.tx for tk in vec.ticks], out, vec.ticks)
+    assert not same_records(vec.records, records)
+
+
+# ---- every fault kind -------------------------------------------------------------------------
+@pytest.mark.parametrize("kind", sorted(KINDS))
+def test_fault_kind_byte_identical(kind):
+    base = recorded("healthy", sim_rig("--duration", "1.2"), 1.2)
+    inj = (Injection(kind, 0.4, 0.3),) if kind != "estop" else (Injection("estop", 0.5),)
+    vec = record_embedded(kind, sim_rig("--duration", "1.2"), 1.2, inj)
+    assert [tk.rx for tk in vec.ticks] != [tk.rx for tk in base.ticks]  # the fault reached the firmware's frames
+    assert_back_to_back(vec)
+
+
+def test_channel_fade_and_recovery_byte_identical():
+    """A strain loss in RUNNING: DEGRADED, the term fading over 50 ms, back after 200 ms."""
+    vec = record_embedded("strain-loss", sim_rig("--duration", "1.5"), 1.5, (Injection("strain-loss", 0.3, 0.2),))
+    flags = [r.faults for r in vec.records]
+    assert any(f & 0x200 for f in flags) and flags[-1] == 0  # degraded, then recovered
+    assert_back_to_back(vec)
+
+
+# ---- fuzzed frame streams ---------------------------------------------------------------------
+def _sealed_random(rng: random.Random, codec: Codec) -> tuple:
+    """A frame of a random DBC message with random signal bytes and a correct CRC."""
+    spec = rng.choice(list(codec.by_id.values()))
+    data = bytearray(rng.getrandbits(8) for _ in range(spec.length))
+    if spec.e2e:
+        data[0] = profile2_crc(data, spec.data_id)
+    return (spec.frame_id, bytes(data), False, False, False, False)
+
+
+def _garbage(rng: random.Random) -> tuple:
+    ext = rng.random() < 0.2
+    fd = rng.random() < 0.1
+    n = rng.choice([0, 1, 2, 4, 6, 7, 8, 12, 64]) if fd else rng.randint(0, 8)
+    return (rng.getrandbits(29 if ext else 11), bytes(rng.getrandbits(8) for _ in range(n)), ext, rng.random() < 0.1,
+            rng.random() < 0.05, fd)
+
+
+def fuzz(vec: Vector, seed: int, rate: float) -> Vector:
+    """The recorded stream with frames flipped, dropped, repeated, forged (valid CRC, random
+    content), garbage added, and the torque send failing in runs of ticks."""
+    rng = random.Random(seed)
+    codec = Codec()
+    ticks = []
+    fail_left = 0
+    for tk in vec.ticks:
+        rx = []
+        for f in tk.rx:
+            r = rng.random()
+            if r < rate * 0.3:
+                continue  # lost
+            if r < rate * 0.6 and f[1]:
+                b = bytearray(f[1])
+                b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
+                f = (f[0], bytes(b), *f[2:])
+            rx.append(f)
+            if rng.random() < rate * 0.2:
+                rx.append(f)  # repeated
+        while rng.random() < rate:
+            rx.insert(rng.randint(0, len(rx)), _sealed_random(rng, codec) if rng.random() < 0.6 else _garbage(rng))
+        if fail_left == 0 and rng.random() < rate * 0.05:
+            fail_left = rng.randint(1, 6)
+        ticks.append(Tick(tk.t, tk.period, rx, [], fail_left == 0))
+        fail_left = max(0, fail_left - 1)
+    return Vector(f"{vec.name}-fuzz{seed}", vec.rig, ticks)
+
+
+@pytest.mark.parametrize("seed,rate", [(1, 0.02), (2, 0.1), (3, 0.3), (4, 0.6)])
+def test_fuzzed_stream_byte_identical(seed, rate):
+    vec = fuzz(recorded("kf500", sim_rig(), 2.0), seed, rate)
+    expected, records = replay_model(vec)
+    assert len({r.state for r in records}) >= 2  # the fuzz moved the state machine
+    assert_back_to_back(vec, expected, records)
+
+
+def test_fuzzed_two_channel_stream_byte_identical():
+    """Two channels (strain + tip acceleration), fuzzed: GainConfigKf staging, the second source."""
+    rig = sim_rig("--feedback", "strain:0:500", "--feedback", "acceleration:1.0:2", "--duration", "1.0")
+    vec = fuzz(record_embedded("two-channel", rig, 1.0), 7, 0.3)
+    expected, records = replay_model(vec)
+    assert_back_to_back(vec, expected, records)
+
+
+# ---- hypothesis: gains, noise, quantization, setpoints, requests --------------------------
+REQUESTS = st.one_of(
+    st.tuples(st.just("OperatorCommand"), st.fixed_dictionaries({"Request": st.integers(0, 15), "Setpoint": st.floats(-3.2768, 3.2767)})),
+    st.tuples(st.just("GainConfig"), st.fixed_dictionaries({"Kp": st.floats(0, 655.35), "Kv": st.floats(0, 655.35), "Kf0": st.floats(0, 6553.5)})),
+    st.tuples(st.just("GainConfigKf"), st.fixed_dictionaries({"Kf1": st.floats(0, 6553.5), "Kf2": st.floats(0, 6553.5)})),
+    st.tuples(st.just("EStop"), st.fixed_dictionaries({"EStopActive": st.integers(0, 1)})),
+)
+
+
+@settings(max_examples=12)
+@given(kp=st.floats(1.0, 60.0), kv=st.floats(0.5, 20.0), kf=st.floats(0.0, 2000.0), theta_f=st.floats(-1.5, 1.5),
+       noise=st.floats(0.0, 50.0), adc=st.sampled_from([0.1, 1.0, 5.0]), accumulation=st.sampled_from(["increment", "rectangular"]),
+       requests=st.lists(st.tuples(st.integers(0, 499), REQUESTS), max_size=12))
+def test_hypothesis_cases_byte_identical(kp, kv, kf, theta_f, noise, adc, accumulation, requests):
+    rig = sim_rig("--kp", repr(kp), "--kv", repr(kv), "--kf", repr(kf), "--theta-f", repr(theta_f), "--accumulation", accumulation,
+                  "--duration", "0.5")
+    if rig.strain_gauges:
+        rig = dataclasses.replace(rig, strain_gauges=(dataclasses.replace(rig.strain_gauges[0], noise_ustrain=noise, adc_step_ustrain=adc),))
+    vec = record_embedded("hyp", rig, 0.5)
+    assert_back_to_back(vec)  # the live run
+    op = Codec()
+    for k, (name, values) in sorted(requests, key=lambda r: r[0]):
+        vec.ticks[k].rx.append(operator_frames(op, name, values))  # an operator's requests, mid-run
+    expected, records = replay_model(vec)
+    assert_back_to_back(vec, expected, records)
+
+
+# ---- the build's promises ---------------------------------------------------------------------
+def test_firmware_references_no_libc():
+    """No dynamic memory, no libc in the firmware: the library's undefined symbols are only the C
+    runtime's own hooks."""
+    from firmware_c.build import host_library
+
+    out = subprocess.run(["nm", "-D", "--undefined-only", str(host_library())], capture_output=True, text=True, check=True).stdout
+    names = {line.split()[-1].split("@")[0] for line in out.splitlines() if line.strip()}
+    assert names <= {"__cxa_finalize", "__gmon_start__", "_ITM_deregisterTMCloneTable", "_ITM_registerTMCloneTable"}, names
