@@ -36,7 +36,7 @@ def compiler() -> str:
     cc = os.environ.get("CC", "cc")
     path = shutil.which(cc)
     if path is None:
-        raise CBuildError(f"--engine c needs a C compiler and none was found ({cc!r} is not on PATH; e.g. apt-get install gcc)")
+        raise CBuildError(f"it needs a C compiler and none was found ({cc!r} is not on PATH; e.g. apt-get install gcc)")
     return path
 
 

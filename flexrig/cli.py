@@ -168,6 +168,8 @@ def cmd_sim(a) -> int:
     injections = tuple(parse_injection(f) for f in a.fault)
     if a.direct and a.driver is not None:
         raise UsageError("--driver chooses the CAN rig's motor driver protocol; --direct has no bus")
+    if a.direct and a.engine == "c":
+        raise UsageError("--engine c runs the C firmware on the CAN rig (it reads frames); leave out --direct")
     if a.direct and injections:
         raise UsageError("--fault acts on the CAN rig's devices and frames; it cannot be combined with --direct")
     if a.direct:
@@ -192,8 +194,9 @@ def cmd_sim(a) -> int:
                         final_state=run.firmware.state.name, engine="firmware")
         print_summary(summ, a.json)
         return 0
-    if a.engine != "auto":
-        raise UsageError("--engine chooses how --direct runs; the CAN rig always runs the firmware object")
+    if a.engine not in ("auto", "c"):
+        raise UsageError("--engine firmware|compiled chooses how --direct runs; on the CAN rig --engine c runs the C firmware")
+    engine = c_engine_or_exit() if a.engine == "c" else "python"
     from hal.bus import open_bus
     from hal.busload import bus_load
 
@@ -206,18 +209,28 @@ def cmd_sim(a) -> int:
         open_bus(a).shutdown()  # fail early with one line if the bus cannot be opened
         factory = lambda: open_bus(a)  # noqa: E731
     run = run_embedded(rig, rig.run.duration_s, log_path=out / "can.log", progress=None if a.json else progress_bar(),
-                       bus_factory=factory, injections=injections)
+                       bus_factory=factory, injections=injections, engine=engine)
     summ = summary(run.trajectory, run.loop, rig.run.rate_hz, frame_counts(run.ports))
     from hal.drivers import profile_class
 
     load = bus_load(run.ports["firmware"].codec, getattr(a, "bitrate", None) or rig.bus.bitrate,
                     exclude=profile_class(rig.driver.profile).replaces)
     summ.update(faults={"injected": [i.as_dict() for i in injections], "detected": fault_timeline(run.firmware)})
-    summ.update(final_state=run.firmware.state.name, bitrate=getattr(a, "bitrate", None) or rig.bus.bitrate,
+    summ.update(engine=engine, final_state=run.firmware.state.name, bitrate=getattr(a, "bitrate", None) or rig.bus.bitrate,
                 bus_load_pct=round(load["percent"], 2), wall_s=round(run.wall_s, 3), out_dir=str(out))
     write_outputs(out, run, summ)
     print_summary(summ, a.json)
     return 0
+
+
+def c_engine_or_exit() -> str:
+    """'c' when the C firmware builds and loads here, else a one-line UsageError (exit 2)."""
+    from firmware_c.engine import available
+
+    why = available()
+    if why:
+        raise UsageError(f"--engine c: {why}")
+    return "c"
 
 
 COMPILED_MIN_TICKS = 60_000  # below this, importing numba costs more than the firmware object saves
@@ -300,7 +313,8 @@ def cmd_firmware(a) -> int:
             ok, report = dry_run(rig, bus, a.listen, a.log)
             print(json.dumps(report) if a.json else report["text"])
             return 0 if ok else 1
-        out = run_firmware_process(rig, bus, a.realtime, a.duration, a.log, a.telemetry)
+        engine = c_engine_or_exit() if a.engine == "c" else "python"
+        out = run_firmware_process(rig, bus, a.realtime, a.duration, a.log, a.telemetry, engine=engine)
     finally:
         bus.shutdown()
     print(json.dumps(out))
@@ -400,10 +414,11 @@ def build_parser() -> Parser:
 
     s = sub.add_parser("sim", help="the rig and the firmware over CAN in one process (lockstep), or --direct")
     s.add_argument("--direct", action="store_true", help="in-process, no bus (the fast path for studies)")
-    s.add_argument("--engine", choices=("auto", "firmware", "compiled"), default="auto",
+    s.add_argument("--engine", choices=("auto", "firmware", "compiled", "c"), default="auto",
                    help="with --direct: the firmware object, or the compiled loop (numba; the same trajectory, "
                         "falls back to the firmware object if a tick leaves the healthy path); auto: compiled "
-                        f"from {COMPILED_MIN_TICKS} ticks when numba is installed")
+                        f"from {COMPILED_MIN_TICKS} ticks when numba is installed. On the CAN rig: c runs the C firmware "
+                        "(firmware_c/, built with the system C compiler at first use)")
     s.add_argument("--rig", help="rig file (TOML); default: the paper's kf = 500 case")
     s.add_argument("--out", help="output folder (default: a fresh sim-out-* folder here)")
     s.add_argument("--kp", type=finite_float, help="N m/rad (default 14.58)")
@@ -436,6 +451,7 @@ def build_parser() -> Parser:
     f = add_node_parser(sub, "firmware", "the firmware loop as a CAN process",
                         "fixed rate on the wall clock (default: lockstep, paced by the rig)", "stop this many seconds after entering RUNNING")
     f.add_argument("--telemetry", help="write per-tick telemetry CSV here as it runs")
+    f.add_argument("--engine", choices=("python", "c"), default="python", help="the firmware model (python) or the C firmware (c)")
     f.add_argument("--torque-cap", type=positive_float, metavar="NM", help="a lower torque limit for a first run (N m, hub side)")
     f.add_argument("--dry-run", action="store_true", help="listen only: report every device's feedback, rate and age; send nothing")
     f.add_argument("--listen", type=positive_float, default=2.0, help="seconds the dry run listens (default 2)")

@@ -70,8 +70,8 @@ def log_channel(bus: can.BusABC) -> str:
 
 
 def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
-                         telemetry: str | None, pace_timeout_s: float = 0.5) -> dict:
-    return _maybe_privileged("firmware", realtime, _firmware_process, rig, bus, realtime, duration_s, log, telemetry, pace_timeout_s)
+                         telemetry: str | None, pace_timeout_s: float = 0.5, engine: str = "python") -> dict:
+    return _maybe_privileged("firmware", realtime, _firmware_process, rig, bus, realtime, duration_s, log, telemetry, pace_timeout_s, engine)
 
 
 def _maybe_privileged(who: str, realtime: bool, run, *args):
@@ -85,10 +85,10 @@ def _maybe_privileged(who: str, realtime: bool, run, *args):
 
 
 def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
-                      telemetry: str | None, pace_timeout_s: float) -> dict:
+                      telemetry: str | None, pace_timeout_s: float, engine: str = "python") -> dict:
     port = _port(bus, rig, "FIRMWARE", log, realtime)
     check_torque_range(rig, port.codec)
-    fw, hw = make_firmware(port, rig)
+    fw, hw = make_firmware(port, rig, engine)
     fw.record = False  # a process may run for hours: stream telemetry, keep nothing per tick
     clock = RealTimeClock() if realtime else PacedClock(hw, pace_timeout_s)
     stream = TelemetryStream(telemetry, len(fw.gains.channels)) if telemetry else None

@@ -71,7 +71,11 @@ def make_driver_profile(rig: Rig, codec: Codec):
     return profile_class(rig.driver.profile)(rig.driver_setup(), rig.firmware.limits.torque_limit_nm, codec)
 
 
-def make_firmware(port: Port, rig: Rig) -> tuple[Firmware, FirmwareBus]:
+def make_firmware(port: Port, rig: Rig, engine: str = "python") -> tuple[Firmware, FirmwareBus]:
+    if engine == "c":  # the C firmware (firmware_c/) in this process: controller and bus side in one
+        from firmware_c.engine import make_c_firmware
+
+        return make_c_firmware(port, rig)
     fw = Firmware(rig.firmware)
     return fw, FirmwareBus(port, rig.channel_sources(), fw.handle, fw.status, driver=make_driver_profile(rig, port.codec))
 
@@ -113,7 +117,7 @@ class EmbeddedRun:
 
 
 def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, progress: Callable[[float], None] | None = None,
-                 bus_factory: Callable[[], can.BusABC] | None = None, injections: tuple = ()) -> EmbeddedRun:
+                 bus_factory: Callable[[], can.BusABC] | None = None, injections: tuple = (), engine: str = "python") -> EmbeddedRun:
     """Rig, firmware and operator in one process on python-can's virtual bus, in lockstep.
 
     Each tick: the clock advances the rig to t_k (it takes the torque sent at t_{k-1}, steps the
@@ -132,7 +136,7 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
     }
     try:
         canrig = make_rig(ports["rig"], rig, injections)
-        fw, hw = make_firmware(ports["firmware"], rig)
+        fw, hw = make_firmware(ports["firmware"], rig, engine)
         estops = sorted(i.start_s for i in injections if i.kind == "estop")
 
         def advance(t: float) -> None:

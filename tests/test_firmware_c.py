@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import random
 import subprocess
+import time
 
 import pytest
 from hypothesis import given, settings
@@ -25,6 +26,7 @@ from flexrig.cli import build_parser, rig_from_args  # noqa: E402
 from hal.codec import Codec, profile2_crc  # noqa: E402
 from sim_plant.injection import KINDS, Injection  # noqa: E402
 from sim_plant.paper import CASES  # noqa: E402
+from tests.test_cross_process import ctl, flexrig, remote_bus  # noqa: E402,F401  (the cross-process fixtures)
 
 
 def sim_rig(*args: str):
@@ -184,3 +186,79 @@ def test_firmware_references_no_libc():
     out = subprocess.run(["nm", "-D", "--undefined-only", str(host_library())], capture_output=True, text=True, check=True).stdout
     names = {line.split()[-1].split("@")[0] for line in out.splitlines() if line.strip()}
     assert names <= {"__cxa_finalize", "__gmon_start__", "_ITM_deregisterTMCloneTable", "_ITM_registerTMCloneTable"}, names
+
+
+# ---- the host engine: flexrig sim / firmware --engine c -----------------------------------------
+def test_sim_engine_c_gives_the_model_run_bytes_and_all(tmp_path):
+    """`flexrig sim --engine c` with a fault: the same summary (engine and wall time aside), the
+    same candump log byte for byte, the same telemetry (timing columns aside)."""
+    import csv
+    import json
+
+    from flexrig.cli import main
+
+    outs = {}
+    for engine in ("auto", "c"):
+        out = tmp_path / engine
+        assert main(["sim", "--engine", engine, "--duration", "1.5", "--fault", "strain-loss@0.5:0.2", "--json", "--out", str(out)]) == 0
+        outs[engine] = out
+    py, c = (json.loads((outs[e] / "summary.json").read_text()) for e in ("auto", "c"))
+    assert c["engine"] == "c" and py["engine"] == "python" and c["final_state"] == "RUNNING"
+    assert c["faults"]["detected"] and c["frames_received"] > 5000
+    drop = {"engine", "wall_s", "out_dir"}
+    assert {k: v for k, v in py.items() if k not in drop} == {k: v for k, v in c.items() if k not in drop}
+    assert (outs["auto"] / "can.log").read_bytes() == (outs["c"] / "can.log").read_bytes()
+    rows = [[r[:-3] for r in csv.reader(open(outs[e] / "telemetry.csv"))] for e in ("auto", "c")]
+    assert rows[0] == rows[1] and len(rows[0]) == 1501
+
+
+def test_firmware_process_engine_c_regulates_and_answers_the_operator(remote_bus, tmp_path):
+    """`flexrig firmware --engine c` as its own process against `flexrig rig`, through
+    python-can-remote on 127.0.0.1, driven by `flexrig ctl`."""
+    import json
+
+    import can
+    import cantools
+
+    from hal.codec import DEFAULT_DBC
+
+    summary = tmp_path / "rig.json"
+    rig = flexrig("rig", *remote_bus, "--duration", "2", "--summary", str(summary))
+    fw = flexrig("firmware", "--engine", "c", *remote_bus, "--duration", "2", "--log", str(tmp_path / "fw.log"))
+    try:
+        deadline = time.monotonic() + 60
+        while (st := ctl(remote_bus, "status", timeout=1.0)).returncode != 0:
+            assert time.monotonic() < deadline, st.stderr
+        r = ctl(remote_bus, "setpoint", "9.0")  # outside the joint limits
+        assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_VALUE"
+        r = ctl(remote_bus, "gains", "--kp", "0", "--kv", "5", "--kf", "100")
+        assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_VALUE"
+        r = ctl(remote_bus, "arm")
+        assert r.returncode == 0 and json.loads(r.stdout)["ConfigResult"] == "ACCEPTED", r.stdout + r.stderr
+        fw_out, fw_err = fw.communicate(timeout=180)
+        rig.communicate(timeout=60)
+    finally:
+        for p in (rig, fw):
+            if p.poll() is None:
+                p.kill()
+    assert fw.returncode == 0, fw_err
+    f = json.loads(fw_out)
+    assert f["final_state"] == "RUNNING" and f["frames_dropped"] == 0 and f["frames_received"] > 1000
+    s = json.loads(summary.read_text())
+    assert abs(s["final_theta_rad"] - 0.5) < 0.02
+    cmd = cantools.database.load_file(str(DEFAULT_DBC)).get_message_by_name("TorqueCommand")
+    sent = [m for m in can.LogReader(str(tmp_path / "fw.log")) if m.arbitration_id == cmd.frame_id]
+    assert all(m.data[0] == profile2_crc(bytes(m.data), 32) for m in sent)  # every C frame sealed
+    assert [cmd.decode(m.data)["DriveEnable"] for m in sent[-3:]] == [0, 0, 0]  # the C's safe stop
+    counters = [m.data[1] & 15 for m in sent]
+    assert all((b - a) & 15 == 1 for a, b in zip(counters, counters[1:]))  # one AliveCounter sequence to the end
+
+
+def test_engine_c_without_a_compiler_is_one_line_exit_2(tmp_path):
+    import os
+    import sys
+
+    env = dict(os.environ, CC=str(tmp_path / "no-such-cc"))
+    r = subprocess.run([sys.executable, "-m", "flexrig", "sim", "--engine", "c", "--duration", "0.1", "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "C compiler" in r.stderr, r.stderr
