@@ -19,11 +19,11 @@ def structs(real):
     """The ABI structs for a real type (c_double on the host build, c_float on the target's)."""
 
     class ChannelCfg(C.Structure):
-        _fields_ = [("kf", real), ("range_f", real), ("scale", real), ("source", C.c_uint8), ("has_status", C.c_uint8)]
+        _fields_ = [("kf", real), ("range_f", C.c_double), ("scale", C.c_double), ("source", C.c_uint8), ("has_status", C.c_uint8)]
 
     class Config(C.Structure):
-        _fields_ = [("kp_nm_per_rad", real), ("kv_nms_per_rad", real), ("torque_limit_nm", real), ("theta_min_rad", real),
-                    ("theta_max_rad", real), ("theta_f_rad", real), ("max_input_age_s", C.c_double), ("channel_fade_s", C.c_double),
+        _fields_ = [("kp_nm_per_rad", real), ("kv_nms_per_rad", real), ("torque_limit_nm", real), ("theta_f_rad", real),
+                    ("theta_min_rad", C.c_double), ("theta_max_rad", C.c_double), ("max_input_age_s", C.c_double), ("channel_fade_s", C.c_double),
                     ("channel_recover_s", C.c_double), ("driver_ready_timeout_s", C.c_double), ("overrun_fault_count", C.c_uint32),
                     ("bus_fault_ticks", C.c_uint32), ("has_torque_limit", C.c_uint8), ("accumulation", C.c_uint8),
                     ("n_channels", C.c_uint8), ("channels", ChannelCfg * MAX_CHANNELS)]
@@ -32,7 +32,7 @@ def structs(real):
         _fields_ = [("t_s", C.c_double), ("theta_rad", real), ("thetadot_rad_s", real), ("f", real * MAX_CHANNELS),
                     ("integrals", real * MAX_CHANNELS), ("tau_raw_nm", real), ("tau_nm", real), ("v_ctrl", real), ("dt_margin", real),
                     ("setpoint_rad", real), ("faults", C.c_uint16), ("state", C.c_uint8), ("has_out", C.c_uint8),
-                    ("joint_seen", C.c_uint8), ("f_seen", C.c_uint8)]
+                    ("joint_seen", C.c_uint8), ("f_seen", C.c_uint8), ("active", C.c_uint8)]
 
     class View(C.Structure):
         _fields_ = [("kp_nm_per_rad", real), ("kv_nms_per_rad", real), ("kf", real * MAX_CHANNELS), ("theta_f_rad", real),

@@ -106,12 +106,14 @@ def fw_gen_sources(codec: Codec) -> tuple[str, str]:
     src += ["const uint16_t fwg_status_cycle_ms[FWG_N_STATUS] = {" + ", ".join(f"{codec.spec(n).message.cycle_time}u" for n in STATUS_MESSAGES) + "};",
             "const uint8_t fwg_status_msg[FWG_N_STATUS] = {"
             + ", ".join(f"FWG_MSG_{camel_to_snake_case(n).upper()}" for n in STATUS_MESSAGES) + "};", ""]
-    out.append("/* Each signal's scale, offset and range (DBC), for the encoder's rounding rule (fw_tx.c) */")
+    out.append("/* Each signal's scale, offset and range (DBC), for the encoder's rounding rule (fw_bus.c);")
+    out.append(" * _W: the same in double (fw_wide_t), for the decisions taken on decoded values */")
     for s in specs:
         m = camel_to_snake_case(s.name).upper()
         for sig in s.message.signals:
             p = f"FWG_{m}_{camel_to_snake_case(sig.name).upper()}"
             out += [f"#define {p}_SCALE {_lit(sig.scale)}", f"#define {p}_OFFSET {_lit(sig.offset)}",
+                    f"#define {p}_SCALE_W ({float(sig.scale)!r})", f"#define {p}_OFFSET_W ({float(sig.offset)!r})",
                     f"#define {p}_MIN {_lit(sig.minimum)}", f"#define {p}_MAX {_lit(sig.maximum)}"]
     out += ["", "extern const uint8_t fwg_crc8h2f[256];", "", "#endif", ""]
     src += ["/* CRC-8H2F (AUTOSAR E2E profile 2), hal.codec's table */", "const uint8_t fwg_crc8h2f[256] = {"]

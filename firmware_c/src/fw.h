@@ -21,8 +21,8 @@ enum { FW_ACC_INCREMENT = 0, FW_ACC_RECTANGULAR = 1 };
 
 typedef struct {
     fw_real_t kf;      /* N m / (rad unit(f)^2) */
-    fw_real_t range_f; /* |f| beyond this is out of range (may be +inf: none) */
-    fw_real_t scale;   /* f = signal value * scale (SI units of f) */
+    fw_wide_t range_f; /* |f| beyond this is out of range (may be +inf: none) */
+    fw_wide_t scale;   /* f = signal value * scale (SI units of f) */
     uint8_t source;    /* FW_SRC_* */
     uint8_t has_status;/* the device's status signal must read OK */
 } fw_channel_cfg_t;
@@ -32,9 +32,9 @@ typedef struct {
     fw_real_t kp_nm_per_rad;
     fw_real_t kv_nms_per_rad;
     fw_real_t torque_limit_nm; /* used when has_torque_limit */
-    fw_real_t theta_min_rad;
-    fw_real_t theta_max_rad;
     fw_real_t theta_f_rad;
+    fw_wide_t theta_min_rad;
+    fw_wide_t theta_max_rad;
     fw_time_t max_input_age_s;
     fw_time_t channel_fade_s;
     fw_time_t channel_recover_s;
@@ -73,6 +73,7 @@ typedef struct {
     fw_real_t theta_rad;
     fw_real_t thetadot_rad_s;
     fw_real_t f[FW_MAX_CHANNELS];
+    fw_wide_t f_wide[FW_MAX_CHANNELS]; /* the same f in double, for the range check */
     fw_time_t joint_age_s;
     fw_time_t f_age_s[FW_MAX_CHANNELS];
     bool joint_seen; /* false: never received (the model's NaN) */
@@ -119,6 +120,7 @@ typedef struct {
     uint8_t has_out;    /* the law ran (else tau_raw 0, v_ctrl and dt_margin are the model's NaN) */
     uint8_t joint_seen; /* else theta, thetadot are the model's NaN */
     uint8_t f_seen;     /* bit i: f[i] is a number (else NaN) */
+    uint8_t active;     /* bit i: channel i in service after this tick's health check */
 } fw_record_t;
 
 typedef struct {

@@ -46,11 +46,12 @@ static void operator_command(fw_t *fw, const uint8_t *data, uint8_t len)
     flexrig_operator_command_unpack(&m, data, len);
     fw->op_counter_echo = m.alive_counter;
     fw_real_t setpoint = flexrig_operator_command_setpoint_decode(m.setpoint);
+    fw_wide_t wide = (fw_wide_t)m.setpoint * FWG_OPERATOR_COMMAND_SETPOINT_SCALE_W + FWG_OPERATOR_COMMAND_SETPOINT_OFFSET_W;
     switch (m.request) {
     case FWG_REQUEST_ARM: fw_req_arm(fw); break;
     case FWG_REQUEST_DISARM: fw_req_disarm(fw); break;
     case FWG_REQUEST_RESET: fw_req_reset(fw); break; /* the flexrig driver has no errors to clear */
-    case FWG_REQUEST_SETPOINT: fw_req_setpoint(fw, setpoint); break;
+    case FWG_REQUEST_SETPOINT: fw_req_setpoint(fw, setpoint, wide); break;
     default: break; /* NONE and codes outside the table: no request */
     }
 }
@@ -123,19 +124,24 @@ static void channel_input(fw_t *fw, fw_time_t t, unsigned i)
     const fw_channel_cfg_t *c = &fw->cfg.channels[i];
     const fw_port_t *port = c->source == FW_SRC_TIP_ACCEL ? &fw->accel_port : &fw->strain_port;
     fw_real_t v = FW_REAL(0.0);
+    fw_wide_t w = 0.0;
     bool ok = true;
     if (c->source == FW_SRC_STRAIN0) {
         v = flexrig_strain_sample_strain0_decode(fw->strain_msg.strain0);
+        w = (fw_wide_t)fw->strain_msg.strain0 * FWG_STRAIN_SAMPLE_STRAIN0_SCALE_W + FWG_STRAIN_SAMPLE_STRAIN0_OFFSET_W;
         ok = fw->strain_msg.amp_status == FWG_AMP_STATUS_OK;
     } else if (c->source == FW_SRC_STRAIN1) {
         v = flexrig_strain_sample_strain1_decode(fw->strain_msg.strain1);
+        w = (fw_wide_t)fw->strain_msg.strain1 * FWG_STRAIN_SAMPLE_STRAIN1_SCALE_W + FWG_STRAIN_SAMPLE_STRAIN1_OFFSET_W;
         ok = fw->strain_msg.amp_status == FWG_AMP_STATUS_OK;
     } else {
         v = flexrig_tip_accel_tip_acceleration_decode(fw->accel_msg.tip_acceleration);
+        w = (fw_wide_t)fw->accel_msg.tip_acceleration * FWG_TIP_ACCEL_TIP_ACCELERATION_SCALE_W + FWG_TIP_ACCEL_TIP_ACCELERATION_OFFSET_W;
         ok = fw->accel_msg.accel_status == FWG_ACCEL_STATUS_OK;
     }
     fw->in.f_seen[i] = port->seen;
-    fw->in.f[i] = port->seen ? v * c->scale : FW_REAL(0.0);
+    fw->in.f[i] = port->seen ? v * (fw_real_t)c->scale : FW_REAL(0.0);
+    fw->in.f_wide[i] = port->seen ? w * c->scale : 0.0;
     fw->in.f_age_s[i] = port->seen ? t - port->seen_t : 0.0;
     fw->in.f_valid[i] = !c->has_status || !port->seen || ok; /* no sample yet reads as status 0 */
 }

@@ -127,13 +127,13 @@ uint8_t fw_req_reset(fw_t *fw)
     return event(fw, FWG_EVENT_RESET);
 }
 
-uint8_t fw_req_setpoint(fw_t *fw, fw_real_t theta_f)
+uint8_t fw_req_setpoint(fw_t *fw, fw_real_t theta_f, fw_wide_t wide)
 {
     if (fw->state != FWG_STATE_IDLE && fw->state != FWG_STATE_ARMED && fw->state != FWG_STATE_RUNNING) {
         return answer(fw, FWG_RESULT_REJECTED_STATE);
     }
     /* Limits.check_setpoint */
-    if (!fw_isfinite(theta_f) || !(fw->cfg.theta_min_rad <= theta_f && theta_f <= fw->cfg.theta_max_rad)) {
+    if (!fw_isfinite_wide(wide) || !(fw->cfg.theta_min_rad <= wide && wide <= fw->cfg.theta_max_rad)) {
         return answer(fw, FWG_RESULT_REJECTED_VALUE);
     }
     fw->cfg.theta_f_rad = theta_f;
@@ -207,13 +207,13 @@ static uint16_t check(const fw_t *fw, uint16_t *problems)
     }
     for (unsigned i = 0u; i < fw->cfg.n_channels; i++) {
         const fw_channel_cfg_t *c = &fw->cfg.channels[i];
-        fw_real_t v = in->f[i];
+        fw_wide_t v = in->f_wide[i];
         uint16_t p = 0u;
         if (!in->f_seen[i] || !(in->f_age_s[i] <= fw->cfg.max_input_age_s)) {
             p |= FWG_FAULT_CHANNEL_STALE;
         }
-        fw_real_t mag = v < FW_REAL(0.0) ? -v : v;
-        if (!in->f_seen[i] || !(fw_isfinite(v) && mag <= c->range_f) || !in->f_valid[i]) {
+        fw_wide_t mag = v < 0.0 ? -v : v;
+        if (!in->f_seen[i] || !(fw_isfinite_wide(v) && mag <= c->range_f) || !in->f_valid[i]) {
             p |= FWG_FAULT_CHANNEL_INVALID;
         }
         problems[i] = p;
@@ -323,10 +323,12 @@ static void record(fw_t *fw, fw_time_t t)
     r->theta_rad = fw->in.theta_rad;
     r->thetadot_rad_s = fw->in.thetadot_rad_s;
     r->f_seen = 0u;
+    r->active = 0u;
     for (unsigned i = 0u; i < fw->cfg.n_channels; i++) {
         r->f[i] = fw->in.f[i];
         r->f_seen = (uint8_t)(r->f_seen | (fw->in.f_seen[i] ? 1u << i : 0u));
         r->integrals[i] = fw->law.integrals[i];
+        r->active = (uint8_t)(r->active | (fw->ch_active[i] ? 1u << i : 0u));
     }
     r->has_out = fw->has_out ? (fw->out.valid ? 1u : 2u) : 0u;
     r->tau_raw_nm = fw->has_out ? fw->out.tau_raw_nm : FW_REAL(0.0);

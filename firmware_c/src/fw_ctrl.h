@@ -14,7 +14,8 @@ uint8_t fw_req_arm(fw_t *fw);
 uint8_t fw_req_disarm(fw_t *fw);
 uint8_t fw_req_reset(fw_t *fw);
 uint8_t fw_req_estop(fw_t *fw);
-uint8_t fw_req_setpoint(fw_t *fw, fw_real_t theta_f);
+/* theta_f: the decoded setpoint; wide: the same value in double, checked against the limits */
+uint8_t fw_req_setpoint(fw_t *fw, fw_real_t theta_f, fw_wide_t wide);
 uint8_t fw_req_gains(fw_t *fw, fw_real_t kp, fw_real_t kv, const fw_real_t *kf, unsigned n_kf);
 uint8_t fw_req_invalid(fw_t *fw);
 

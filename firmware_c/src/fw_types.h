@@ -28,6 +28,19 @@ typedef double fw_real_t;
 
 typedef double fw_time_t;
 
+/* fw_wide_t: double on both builds, for the few values that decide a discrete outcome by
+ * comparison with a configured threshold (a setpoint against the joint limits, a channel's f
+ * against its range_f).  Computed from the raw signal as the model computes it, so the target
+ * takes the model's decisions at the boundaries too and its states and flags are the model's,
+ * tick by tick. */
+typedef double fw_wide_t;
+
+static inline bool fw_isfinite_wide(fw_wide_t x)
+{
+    fw_wide_t d = x - x;
+    return d == d;
+}
+
 /* Finite test without libm: inf - inf and nan - nan are nan, and nan != nan.  Valid without
  * -ffast-math, which the build never uses. */
 static inline bool fw_isfinite(fw_real_t x)
