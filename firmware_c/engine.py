@@ -92,6 +92,7 @@ class CFirmware:
         self._view = B.View()
         self._rec = lib.fw_last_record(self.handle).contents
         self.records: list[TickRecord] = []
+        self.active: list[int] = []  # per recorded tick: bit i, channel i in service (not in TickRecord)
         self.record = True
         self._ticked = False
         self.n_tx = 0
@@ -107,6 +108,7 @@ class CFirmware:
         self._ticked = True
         if self.record:
             self.records.append(self.last_record)
+            self.active.append(self._rec.active)
         return self.n_tx
 
     def tx_frames(self) -> list[tuple[int, bytes]]:

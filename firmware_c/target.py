@@ -44,6 +44,7 @@ class Image:
     firmware_text: int  # the firmware's own objects: code and constants (flash)
     firmware_data: int
     firmware_bss: int
+    runtime_text: int  # libgcc's soft double helpers (the loop clock's arithmetic), linked for the firmware
     state_bytes: int  # sizeof(fw_t): the firmware's whole RAM state
     image_text: int
     image_data: int
@@ -110,40 +111,46 @@ def build(out_dir: Path | None = None) -> Image:
             raise CBuildError(f"{src} did not compile for the Cortex-M4F: {r.stderr.strip()[:400]}")
         objs.append(obj)
     elf = work / "firmware.elf"
-    r = subprocess.run([CC, *CPU_FLAGS, "-nostdlib", "-Wl,--gc-sections", "-T", str(work / "stm32f405.ld"), "-o", str(elf), *map(str, objs),
+    r = subprocess.run([CC, *CPU_FLAGS, "-nostdlib", "-Wl,--gc-sections", f"-Wl,-Map={work / 'firmware.map'}", "-T", str(work / "stm32f405.ld"),
+                        "-o", str(elf), *map(str, objs),
                         "-lgcc"], capture_output=True, text=True)
     if r.returncode != 0:
         raise CBuildError(f"the target image did not link: {r.stderr.strip()[:400]}")
-    fw_objs = [work / (Path(s).stem + ".o") for s in SOURCES + GENERATED_SOURCES]
-    ft, fd, fb = _firmware_sections(elf, work)
+    ft, fd, fb, rt = _firmware_sections(work / "firmware.map", {Path(s).stem + ".o" for s in SOURCES + GENERATED_SOURCES})
     it, idata, ib = _size([elf])
     stack, path = worst_stack([work / (Path(s).stem + ".ci") for s in SOURCES + GENERATED_SOURCES])
     state = _sizeof_fw_t(work)
-    del fw_objs
-    return Image(elf, ft, fd, fb, state, it, idata, ib, stack, path)
+    return Image(elf, ft, fd, fb, rt, state, it, idata, ib, stack, path)
 
 
-def _firmware_sections(elf: Path, work: Path) -> tuple[int, int, int]:
-    """text/data/bss of the firmware's functions and tables as linked (after --gc-sections: the
-    generated codec's unused encode/decode functions are not in the image)."""
-    out = subprocess.run(["arm-none-eabi-nm", "-S", "--size-sort", "-l", str(elf)], capture_output=True, text=True).stdout
-    text = data = bss = 0
-    harness = {"startup.c", "semihost.c", "harness.c"}
-    for line in out.splitlines():
-        parts = line.split()
-        if len(parts) < 4:
+def _firmware_sections(map_file: Path, objects: set[str]) -> tuple[int, int, int, int]:
+    """text (code and constants), data and bss of the firmware's own objects as linked, from the
+    linker map (after --gc-sections: the generated codec's unused functions are not counted)."""
+    sizes = {"text": 0, "data": 0, "bss": 0, "runtime": 0}
+    pending = None
+    text = map_file.read_text()
+    text = text[text.index("Linker script and memory map"):]  # past the list of discarded sections
+    for line in text.splitlines():
+        m = re.match(r"^ (\.[\w.]+)\s*$", line)
+        if m:
+            pending = m.group(1)
             continue
-        size, kind = int(parts[1], 16), parts[2].lower()
-        where = parts[4] if len(parts) > 4 else ""
-        if any(h in where for h in harness) or parts[3] in ("vectors", "fw", "rx", "tx", "rx_raw", "out"):
-            continue
-        if kind in ("t", "r"):
-            text += size
-        elif kind == "d":
-            data += size
-        elif kind == "b":
-            bss += size
-    return text, data, bss
+        m = re.match(r"^ (\.[\w.]+)?\s+0x[0-9a-f]+\s+0x([0-9a-f]+)\s+(\S+\.o\)?)$", line)
+        if m:
+            name = m.group(1) or pending
+            pending = None
+            if name is not None and "libgcc.a(" in m.group(3) and name.startswith(".text"):
+                sizes["runtime"] += int(m.group(2), 16)  # the soft double helpers the clock arithmetic calls
+                continue
+            if name is None or Path(m.group(3)).name not in objects:
+                continue
+            kind = "text" if name.startswith((".text", ".rodata")) else "data" if name.startswith(".data") else \
+                "bss" if name.startswith((".bss", "COMMON")) else None
+            if kind:
+                sizes[kind] += int(m.group(2), 16)
+        else:
+            pending = None
+    return sizes["text"], sizes["data"], sizes["bss"], sizes["runtime"]
 
 
 def _sizeof_fw_t(work: Path) -> int:
@@ -245,6 +252,7 @@ def main_report(vec_seconds: float = 2.0) -> dict:
     med, p99, mx = (float(np.percentile(per_tick, q)) for q in (50, 99, 100))
     return {"host_library": str(host), "target_elf": str(image.elf), "machine": MACHINE,
             "firmware_text_bytes": image.firmware_text, "firmware_data_bytes": image.firmware_data, "firmware_bss_bytes": image.firmware_bss,
+            "runtime_text_bytes": image.runtime_text,
             "firmware_state_bytes": image.state_bytes, "image_text_bytes": image.image_text, "image_data_bytes": image.image_data,
             "image_bss_bytes": image.image_bss, "stack_worst_bytes": image.stack_bytes, "stack_worst_path": image.stack_path,
             "firmware_ram_bytes": image.state_bytes + image.stack_bytes + image.firmware_data + image.firmware_bss,

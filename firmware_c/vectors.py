@@ -156,8 +156,9 @@ def replay_model(vec: Vector) -> tuple[list[list], list]:
     return out, list(fw.records)
 
 
-def replay_c(vec: Vector) -> tuple[list[list], list]:
-    """The C firmware (host build) on the vector's received frames."""
+def replay_c(vec: Vector, with_firmware: bool = False):
+    """The C firmware (host build) on the vector's received frames: (frames per tick, records)
+    (and the CFirmware, with_firmware)."""
     fw = CFirmware(vec.rig.firmware, vec.rig.channel_sources())
     fw.boot()
     out = []
@@ -165,7 +166,7 @@ def replay_c(vec: Vector) -> tuple[list[list], list]:
         fw.tick(tk.t, tk.period, [message(f) for f in tk.rx])
         out.append(fw.tx_frames())
         fw.tx_result(tk.torque_sent)
-    return out, fw.records
+    return (out, fw.records, fw) if with_firmware else (out, fw.records)
 
 
 def first_difference(expected: list[list], got: list[list], ticks: list[Tick]) -> str:
