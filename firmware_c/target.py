@@ -263,6 +263,26 @@ def main_report(vec_seconds: float = 2.0) -> dict:
             "target_states_same_as_model": states_same, "target_ticks_frames_byte_identical_to_host": frames_same}
 
 
+def format_report(r: dict) -> str:
+    kib = lambda n: f"{n} B ({n / 1024:.1f} KiB)"  # noqa: E731
+    lines = [
+        f"host library    {r['host_library']}",
+        f"target image    {r['target_elf']} ({r['machine']}: STM32F405, Cortex-M4F)",
+        f"firmware .text  {kib(r['firmware_text_bytes'])} + soft-double runtime {kib(r['runtime_text_bytes'])} (target <= 32 KiB)",
+        f"firmware .data/.bss  {r['firmware_data_bytes']} / {r['firmware_bss_bytes']} B (all state in the caller's fw_t)",
+        f"firmware RAM    fw_t {r['firmware_state_bytes']} B + worst stack {r['stack_worst_bytes']} B = {r['firmware_ram_bytes']} B (target <= 4096 B); "
+        f"stack path {' -> '.join(r['stack_worst_path'])}",
+        f"image           .text {r['image_text_bytes']} B, .data {r['image_data_bytes']} B, .bss {r['image_bss_bytes']} B (with the semihosting harness)",
+        f"instructions    per tick median {r['target_instructions_per_tick_median']:.0f}, p99 {r['target_instructions_per_tick_p99']:.0f}, "
+        f"max {r['target_instructions_per_tick_max']:.0f} over {r['target_ticks']} ticks (window floor {r['target_window_floor_instructions']:.0f})",
+        f"CPU at 168 MHz, 1 kHz  median {r['target_cpu_pct_168mhz_1khz_median']:.2f} %, max {r['target_cpu_pct_168mhz_1khz_max']:.2f} % "
+        f"(1 cycle/instruction; {r['target_cpu_pct_168mhz_1khz_max_cpi1.5']:.2f} % at 1.5) (target <= 5 %)",
+        f"against the model  states and flags the same every tick: {'yes' if r['target_states_same_as_model'] else 'NO'}; "
+        f"ticks whose frames equal the host build's byte for byte: {r['target_ticks_frames_byte_identical_to_host']} of {r['target_ticks']}",
+    ]
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":
     import json
 

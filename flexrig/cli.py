@@ -379,6 +379,20 @@ def cmd_sweep(a) -> int:
     return 0
 
 
+def cmd_firmware_c(a) -> int:
+    """Build the C firmware for the host and the Cortex-M4F, run the target on a recorded vector
+    under QEMU and report its size, stack and instructions per tick."""
+    from firmware_c.build import CBuildError
+    from firmware_c.target import format_report, main_report
+
+    try:
+        report = main_report(a.seconds)
+    except CBuildError as e:
+        raise UsageError(str(e)) from None
+    print(json.dumps(report, indent=2) if a.json else format_report(report))
+    return 0
+
+
 def cmd_bench(a) -> int:
     from .bench import main as bench_main
 
@@ -475,6 +489,11 @@ def build_parser() -> Parser:
     w.add_argument("--out", default="sweep-out", help="output folder (default ./sweep-out)")
     w.add_argument("--json", action="store_true")
     w.set_defaults(func=cmd_sweep)
+
+    fc = sub.add_parser("firmware-c", help="build the C firmware (host and Cortex-M4F), run the target under QEMU: size, stack, instructions per tick")
+    fc.add_argument("--seconds", type=positive_float, default=2.0, help="simulated seconds of the recorded kf500 vector (default 2)")
+    fc.add_argument("--json", action="store_true")
+    fc.set_defaults(func=cmd_firmware_c)
 
     b = sub.add_parser("bench", help="speed figures beside their baselines (tick, real time, lockstep, ZOH, bus load, sweep, memory)")
     b.add_argument("--quick", action="store_true", help="a shortened run (under a minute)")
