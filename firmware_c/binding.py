@@ -78,6 +78,7 @@ def load(path: Path) -> C.CDLL:
     lib.fw_tick.restype = C.c_size_t
     lib.fw_tick.argtypes = [P, C.c_double, C.c_double, C.POINTER(Frame), C.c_size_t, C.POINTER(Frame), C.c_size_t]
     lib.fw_receive.argtypes = [P, C.c_double, C.POINTER(Frame)]
+    lib.fw_read.argtypes = [P, C.c_double, C.POINTER(Frame), C.c_size_t]
     lib.fw_tx_result.argtypes = [P, C.c_bool]
     lib.fw_note_overruns.argtypes = [P, C.c_uint32]
     lib.fw_safe_stop.restype = C.c_size_t

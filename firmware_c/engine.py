@@ -189,6 +189,21 @@ class CFirmware:
                           r.v_ctrl if has == 1 else nan, r.dt_margin if has == 1 else nan, r.setpoint_rad)
 
 
+class _CJointPort:
+    """hal.ports.SensorPort's face for the C's joint port (update count, last hub angle)."""
+
+    def __init__(self, fw: CFirmware):
+        self.fw = fw
+
+    @property
+    def updates(self) -> int:
+        return self.fw.port_updates(B.SRC_COUNT)
+
+    def get(self, signal: str, default: float = math.nan) -> float:
+        v = self.fw.view()
+        return v.theta_rad if signal == "EncoderAngle" and v.theta_seen else default
+
+
 class _CDriver:
     """What the nodes ask of hw.driver: the safe stop (C-encoded, so the AliveCounter sequence
     goes on) and the driver's problem in words (hal's flexrig profile reads the C's port)."""
@@ -198,6 +213,7 @@ class _CDriver:
         self.name = FlexrigDriver.name
         self.feedback = FlexrigDriver.feedback
         self.joint_message = FlexrigDriver.joint_message
+        self.sensors = {FlexrigDriver.joint_message: _CJointPort(engine)}
 
     def safe_stop(self, port: Port, t: float | None) -> None:
         for fid, data in self.engine.fw.safe_stop_frames():
@@ -221,15 +237,13 @@ class CEngine(CFirmware):
         self.channels = sources
         self.driver = _CDriver(self)
         port.rx.stats = CStats(self.lib, self.handle)  # the summaries' frame counts are the C's
-        self._pending: list[can.Message] = []
 
     def _drain(self, t: float | None) -> list[can.Message]:
         """Every pending frame as it came off the bus (Port.poll's receive and logging policy,
         without its decoding: the C decodes), logged as hal.bus.Port.poll logs received frames."""
         port = self.port
         log = port.logger if port.log_received and port._notifier is None else None
-        out = self._pending
-        self._pending = []
+        out = []
         while port._pending:  # a frame Port.wait() took while pacing (hal.bus.Port.poll takes it first too)
             out.append(port._pending.pop(0))
         while True:
@@ -246,14 +260,24 @@ class CEngine(CFirmware):
         return out
 
     def read(self, t: float, period: float):
-        self._pending = self._drain(t)
+        """The C's read phase on every frame off the bus: E2E, decoding, requests, inputs."""
+        frames = self._drain(t)
+        rx = self._rx
+        n = min(len(frames), RX_CAPACITY)
+        for i in range(n):
+            to_frame(frames[i], rx[i])
+        self.lib.fw_read(self.handle, t, rx, n)
         return None
 
     def update(self, t: float, period: float, _inputs=None) -> Command:
-        frames, self._pending = self._pending, []
-        self.tick(t, period, frames)
-        v = self.view()
-        return Command(v.tau_nm, State(v.state), Fault(v.faults | v.channel_flags))
+        """The C tick on what read() took (no further frames): checks, state, law, encoding."""
+        self.n_tx = self.lib.fw_tick(self.handle, t, period, self._rx, 0, self._tx, B.MAX_TX)
+        self._ticked = True
+        if self.record:
+            self.records.append(self.last_record)
+            self.active.append(self._rec.active)
+        r = self._rec  # the tick's record, in the C's memory: no further call
+        return Command(r.tau_nm, State(r.state), Fault(r.faults))
 
     def write(self, t: float, period: float, cmd: Command) -> None:
         port = self.port

@@ -105,6 +105,73 @@ def bench_tick(n: int) -> dict:
             "tick_baseline_same_work_us_median": pct(same, 50) * 1e6, "tick_baseline_same_work_us_p99": pct(same, 99) * 1e6}
 
 
+def bench_tick_c(n: int) -> dict:
+    """The C firmware's tick on the host, timed as bench_tick times the Python one: the engine's
+    read (the frames off the bus into C frames) + update (the C tick: E2E, decode, checks, law,
+    encode) + write (its frames onto the bus); and the ctypes call of the C tick alone on frames
+    already in C memory (the C's own work plus one foreign call)."""
+    from firmware_c.engine import CEngine, available
+
+    why = available()
+    if why:
+        return {"tick_c_unavailable": why}
+    rig = load_rig(None)
+    bus = ReplayBus()
+    codec = Codec()
+    port = Port(bus, codec, codec.messages_for("FIRMWARE"))
+    eng = CEngine(port, rig.firmware, rig.channel_sources())
+    eng.record = False
+    eng.boot()
+    src, op = Codec(), Codec()
+    arm = can.Message(arbitration_id=0x200, data=op.encode("OperatorCommand", {"Request": 1, "Setpoint": 0.0})[1], is_extended_id=False)
+
+    def frames(k: int) -> list[can.Message]:  # what the rig would send for tick k (bench_tick's)
+        th = 0.5 * k / n
+        return [can.Message(arbitration_id=fid, data=p, is_extended_id=False) for fid, p in (
+            src.encode("MotorFeedback", {"EncoderAngle": th, "HubVelocity": 0.3, "DriverStatus": 1}),
+            src.encode("StrainSample", {"Strain0": 100.0 * np.sin(k / 50), "Strain1": 0.0, "AmpStatus": 0}))]
+
+    times, core = np.empty(n), np.empty(n)
+    pc = time.perf_counter
+    lib, h, rx, tx = eng.lib, eng.handle, eng._rx, eng._tx
+    with realtime_privileges(disable_gc=True):
+        bus.queue.append(arm)
+        for k in range(n):
+            bus.queue.extend(frames(k))
+            t = k * 1e-3
+            t0 = pc()
+            eng.write(t, 1e-3, eng.update(t, 1e-3, eng.read(t, 1e-3)))
+            times[k] = pc() - t0
+        for k in range(n):  # the C tick alone: the same two frames, already C frames
+            for i, m in enumerate(frames(n + k)):
+                rx[i].id, rx[i].len = m.arbitration_id, len(m.data)
+                rx[i].data[: len(m.data)] = list(m.data)
+            t = (n + k) * 1e-3
+            t0 = pc()
+            lib.fw_tick(h, t, 1e-3, rx, 2, tx, 8)
+            core[k] = pc() - t0
+    state, faults = eng.state.name, str(eng.faults)
+    bus.shutdown()
+    same = same_work_loop(pct(times, 50), n)
+    return {"tick_c_us_median": pct(times, 50) * 1e6, "tick_c_us_p99": pct(times, 99) * 1e6,
+            "tick_c_core_us_median": pct(core, 50) * 1e6, "tick_c_core_us_p99": pct(core, 99) * 1e6,
+            "tick_c_state": state, "tick_c_faults": faults,
+            "tick_c_baseline_same_work_us_median": pct(same, 50) * 1e6, "tick_c_baseline_same_work_us_p99": pct(same, 99) * 1e6}
+
+
+def bench_target(seconds: float) -> dict:
+    """The C firmware on the emulated Cortex-M4F (flexrig firmware-c): instructions per tick and
+    the CPU share of a 168 MHz core at 1 kHz, image size and stack."""
+    from firmware_c.build import CBuildError
+    from firmware_c.target import main_report
+
+    try:
+        r = main_report(seconds)
+    except CBuildError as e:
+        return {"target_unavailable": str(e)}
+    return {k: v for k, v in r.items() if k not in ("host_library", "target_elf", "stack_worst_path")}
+
+
 HOST_REF_REPS = 600  # additions in the host-speed reference loop (21-22 us on this machine when it is quiet)
 
 
@@ -148,7 +215,7 @@ def _period_stats(lateness: np.ndarray, period: float) -> tuple[dict, int]:
     return {"p50": pct(err, 50) * 1e6, "p99": pct(err, 99) * 1e6, "max": float(err.max()) * 1e6}, int(np.sum(err >= period))
 
 
-def bench_realtime(seconds: float) -> dict:
+def bench_realtime(seconds: float, engine: str = "python") -> dict:
     """The firmware at 1 kHz for `seconds` against the rig running free in its own process
     (python-can-remote server on 127.0.0.1: these machines have no vcan), beside a bare
     absolute-deadline loop run first in this same process with the rig already publishing."""
@@ -175,7 +242,7 @@ def bench_realtime(seconds: float) -> dict:
             bus = can.Bus(interface="remote", channel=url)
             codec = Codec()
             fw_port = Port(bus, codec, codec.messages_for("FIRMWARE"), threaded=True)
-            fw, hw = make_firmware(fw_port, rig)
+            fw, hw = make_firmware(fw_port, rig, engine)
             fw.record = False
             op_bus = can.Bus(interface="remote", channel=url)
             op_codec = Codec()
@@ -212,6 +279,10 @@ def bench_realtime(seconds: float) -> dict:
         for p_ in reversed(procs):
             p_.terminate()
             p_.wait(10)
+    if engine == "c":  # the C engine's figures beside the Python engine's (same names, rt_c_)
+        return {"rt_c_period_err_us_p99": fw_err["p99"], "rt_c_missed": fw_missed, "rt_c_compute_us_p50": pct(compute, 50) * 1e6,
+                "rt_c_compute_us_p99": pct(compute, 99) * 1e6, "rt_c_baseline_period_err_us_p99": bare["p99"],
+                "rt_c_baseline_missed": bare_missed, "rt_c_final_state": fw.state.name, "rt_c_faults": str(fw.faults)}
     return {"rt_period_err_us_p50": fw_err["p50"], "rt_period_err_us_p99": fw_err["p99"], "rt_period_err_us_max": fw_err["max"],
             "rt_missed": fw_missed, "rt_compute_us_p50": pct(compute, 50) * 1e6, "rt_compute_us_p99": pct(compute, 99) * 1e6,
             "rt_baseline_period_err_us_p50": bare["p50"],
@@ -346,7 +417,11 @@ def run(quick: bool) -> dict:
     q = quick
     out: dict = {"quick": q}
     out.update(bench_tick(2000 if q else 20000))
+    out.update(bench_tick_c(2000 if q else 20000))
     out.update(bench_realtime(2.0 if q else 30.0))
+    if "tick_c_unavailable" not in out:
+        out.update(bench_realtime(2.0 if q else 30.0, engine="c"))
+    out.update(bench_target(0.5 if q else 2.0))
     out.update(bench_lockstep(2.0 if q else 10.0))
     out.update(bench_zoh(1.0 if q else 10.0))
     out["bus_load_pct"] = {str(b): round(bus_load(Codec(), b)["percent"], 2) for b in (125_000, 250_000, 500_000, 1_000_000)}
@@ -364,6 +439,7 @@ def format_table(r: dict) -> str:
          f"{r['tick_baseline_same_work_us_p99']:.1f} us"),
         ("real-time period error p99", f"{r['rt_period_err_us_p99']:.1f} us, {r['rt_missed']} missed (tick {r['rt_compute_us_p50']:.0f} us)",
          f"bare loop {r['rt_baseline_period_err_us_p99']:.1f} us, {r['rt_baseline_missed']} missed"),
+        *c_rows(r),
         ("lockstep over the bus", f"{r['lockstep_rtf_bus']:.1f}x real time", f"python-can's stock VirtualBus {r['lockstep_rtf_bus_stock_virtual']:.1f}x; "
          f"frames alone {r['lockstep_rtf_bus_frames_only']:.1f}x ({r['lockstep_frames_per_tick']:.2f} a tick, {r['lockstep_frame_trip_us_median']:.1f} us each)"),
         ("lockstep direct", f"{r['lockstep_rtf_direct']:.0f}x real time ({r['lockstep_direct_engine']})",
@@ -376,6 +452,26 @@ def format_table(r: dict) -> str:
     ]
     w = max(len(a) for a, *_ in rows)
     return "\n".join(f"{a:{w}s}  {b:38s}  {c}" for a, b, c in rows) + f"\nprivileges in force: {r['rt_privileges']}"
+
+
+def c_rows(r: dict) -> list[tuple[str, str, str]]:
+    """The C firmware's figures (host tick, real-time run, target), where it could run."""
+    if "tick_c_unavailable" in r:
+        return [("C firmware", "not run", r["tick_c_unavailable"])]
+    rows = [("C tick on the host (median / p99)", f"{r['tick_c_us_median']:.1f} / {r['tick_c_us_p99']:.1f} us",
+             f"the C call alone {r['tick_c_core_us_median']:.2f} / {r['tick_c_core_us_p99']:.2f} us; same-length fixed work "
+             f"{r['tick_c_baseline_same_work_us_median']:.1f} / {r['tick_c_baseline_same_work_us_p99']:.1f} us"),
+            ("real-time, --engine c", f"compute p99 {r['rt_c_compute_us_p99']:.0f} us, period err p99 {r['rt_c_period_err_us_p99']:.1f} us, "
+             f"{r['rt_c_missed']} missed, ends {r['rt_c_final_state']}",
+             f"Python engine compute p99 {r['rt_compute_us_p99']:.0f} us; bare loop {r['rt_c_baseline_period_err_us_p99']:.1f} us, "
+             f"{r['rt_c_baseline_missed']} missed")]
+    if "target_unavailable" in r:
+        rows.append(("C firmware on the Cortex-M4F", "not run", r["target_unavailable"]))
+    else:
+        rows.append(("C tick on the Cortex-M4F (QEMU)", f"{r['target_instructions_per_tick_median']:.0f} / {r['target_instructions_per_tick_max']:.0f} instr "
+                     f"(median / max)", f"{r['target_cpu_pct_168mhz_1khz_max']:.2f} % of 168 MHz at 1 kHz (max, 1 cycle/instr); "
+                     f".text {r['firmware_text_bytes'] + r['runtime_text_bytes']} B, RAM {r['firmware_ram_bytes']} B"))
+    return rows
 
 
 def main(quick: bool, as_json: bool) -> int:

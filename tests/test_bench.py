@@ -22,3 +22,9 @@ def test_bench_quick_reports_every_key():
     assert set(out["rt_privileges"]) == {"sched_fifo", "mlockall", "gil_switch_interval_s", "gc_frozen", "gc_disabled"}
     assert out["lockstep_direct_engine"] == "compiled"  # numba is in the test extras, and the paper's case is in scope
     assert out["tick_state"] == "RUNNING" and out["tick_faults"] == "0"  # the timed ticks were real control ticks
+    if "tick_c_unavailable" not in out:  # the C firmware's figures, where a C compiler is
+        for k in ["tick_c_us_median", "tick_c_us_p99", "tick_c_core_us_median", "tick_c_baseline_same_work_us_p99", "rt_c_compute_us_p99",
+                  "rt_c_period_err_us_p99", "rt_c_missed", "rt_c_baseline_period_err_us_p99"]:
+            assert k in out, k
+        assert out["tick_c_state"] == "RUNNING" and out["tick_c_faults"] == "0"
+        assert "target_unavailable" in out or out["target_instructions_per_tick_median"] > 0

@@ -89,6 +89,11 @@ const fw_e2e_stats_t *fw_e2e_stats(const fw_t *fw)
     return &fw->e2e;
 }
 
+void fw_read(fw_t *fw, fw_time_t t, const fw_frame_t *rx, size_t n_rx)
+{
+    fw_bus_read(fw, t, rx, n_rx);
+}
+
 size_t fw_abi_size(int which)
 {
     switch (which) {

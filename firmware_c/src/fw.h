@@ -177,8 +177,11 @@ void fw_boot(fw_t *fw);
 /* read -> update -> write: returns the number of frames written to tx (at most max_tx). */
 size_t fw_tick(fw_t *fw, fw_time_t t, fw_time_t period, const fw_frame_t *rx, size_t n_rx, fw_frame_t *tx, size_t max_tx);
 
-/* The read phase alone for one frame (cross-process lockstep takes frames between ticks). */
+/* The read phase alone: for one frame (cross-process lockstep takes frames between ticks), or
+ * for a batch, then the inputs (a host that reads the bus in its own read step calls this, then
+ * fw_tick with no frames: the same tick). */
 void fw_receive(fw_t *fw, fw_time_t t, const fw_frame_t *frame);
+void fw_read(fw_t *fw, fw_time_t t, const fw_frame_t *rx, size_t n_rx);
 
 /* After the tick's frames were handed to the bus: did the torque frame (tx[0]) go out? */
 void fw_tx_result(fw_t *fw, bool torque_sent);
