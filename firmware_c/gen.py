@@ -115,6 +115,13 @@ def fw_gen_sources(codec: Codec) -> tuple[str, str]:
             out += [f"#define {p}_SCALE {_lit(sig.scale)}", f"#define {p}_OFFSET {_lit(sig.offset)}",
                     f"#define {p}_SCALE_W ({float(sig.scale)!r})", f"#define {p}_OFFSET_W ({float(sig.offset)!r})",
                     f"#define {p}_MIN {_lit(sig.minimum)}", f"#define {p}_MAX {_lit(sig.maximum)}"]
+    out += ["", "/* Each enumerated signal's value table (DBC VAL_): a value outside it is not a state the device has */"]
+    for s_ in specs:
+        m = camel_to_snake_case(s_.name).upper()
+        for sig in s_.message.signals:
+            if sig.choices:
+                cond = " || ".join(f"(v) == {int(v)}u" for v in sorted(int(x) for x in sig.choices))
+                out.append(f"#define FWG_{m}_{camel_to_snake_case(sig.name).upper()}_IN_TABLE(v) ({cond})")
     out += ["", "extern const uint8_t fwg_crc8h2f[256];", "", "#endif", ""]
     src += ["/* CRC-8H2F (AUTOSAR E2E profile 2), hal.codec's table */", "const uint8_t fwg_crc8h2f[256] = {"]
     src += ["    " + ", ".join(f"0x{v:02x}" for v in _CRC8H2F[i:i + 12]) + "," for i in range(0, 256, 12)]

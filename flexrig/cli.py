@@ -196,7 +196,7 @@ def cmd_sim(a) -> int:
         return 0
     if a.engine not in ("auto", "c"):
         raise UsageError("--engine firmware|compiled chooses how --direct runs; on the CAN rig --engine c runs the C firmware")
-    engine = c_engine_or_exit() if a.engine == "c" else "python"
+    engine = c_engine_or_exit(rig) if a.engine == "c" else "python"
     from hal.bus import open_bus
     from hal.busload import bus_load
 
@@ -223,10 +223,12 @@ def cmd_sim(a) -> int:
     return 0
 
 
-def c_engine_or_exit() -> str:
-    """'c' when the C firmware builds and loads here, else a one-line UsageError (exit 2)."""
+def c_engine_or_exit(rig) -> str:
+    """'c' when the C firmware builds and loads here and runs this rig, else a one-line UsageError (exit 2)."""
     from firmware_c.engine import available
 
+    if rig.driver.profile != "flexrig":
+        raise UsageError(f"--engine c runs the flexrig driver profile only (this rig's driver is {rig.driver.profile})")
     why = available()
     if why:
         raise UsageError(f"--engine c: {why}")
@@ -313,7 +315,7 @@ def cmd_firmware(a) -> int:
             ok, report = dry_run(rig, bus, a.listen, a.log)
             print(json.dumps(report) if a.json else report["text"])
             return 0 if ok else 1
-        engine = c_engine_or_exit() if a.engine == "c" else "python"
+        engine = c_engine_or_exit(rig) if a.engine == "c" else "python"
         out = run_firmware_process(rig, bus, a.realtime, a.duration, a.log, a.telemetry, engine=engine)
     finally:
         bus.shutdown()
