@@ -6,6 +6,8 @@ from __future__ import annotations
 import ctypes as C
 from pathlib import Path
 
+from hal.codec import Drop
+
 MAX_CHANNELS = 3
 MAX_TX = 8
 FRAME_MAX_DATA = 64
@@ -13,6 +15,13 @@ FRAME_EXTENDED, FRAME_REMOTE, FRAME_ERROR, FRAME_FD = 1, 2, 4, 8
 SRC_STRAIN0, SRC_STRAIN1, SRC_TIP_ACCEL, SRC_COUNT = 0, 1, 2, 3
 SOURCES = {("StrainSample", "Strain0"): SRC_STRAIN0, ("StrainSample", "Strain1"): SRC_STRAIN1, ("TipAccel", "TipAcceleration"): SRC_TIP_ACCEL}
 ACCUMULATIONS = {"increment": 0, "rectangular": 1}
+
+
+class Reason(C.Structure):
+    _fields_ = [("a", C.c_double), ("b", C.c_double), ("c", C.c_double), ("kind", C.c_uint8)]
+
+
+WHY_NONE, WHY_NOT_FINITE, WHY_OUTSIDE_LIMITS, WHY_TOO_FAST, WHY_JUMP = range(5)
 
 
 def structs(real):
@@ -23,7 +32,8 @@ def structs(real):
 
     class Config(C.Structure):
         _fields_ = [("kp_nm_per_rad", real), ("kv_nms_per_rad", real), ("torque_limit_nm", real), ("theta_f_rad", real),
-                    ("theta_min_rad", C.c_double), ("theta_max_rad", C.c_double), ("max_input_age_s", C.c_double), ("channel_fade_s", C.c_double),
+                    ("theta_min_rad", C.c_double), ("theta_max_rad", C.c_double), ("theta_margin_rad", C.c_double),
+                    ("max_hub_velocity_rad_s", C.c_double), ("encoder_step_rad", C.c_double), ("max_input_age_s", C.c_double), ("channel_fade_s", C.c_double),
                     ("channel_recover_s", C.c_double), ("driver_ready_timeout_s", C.c_double), ("overrun_fault_count", C.c_uint32),
                     ("bus_fault_ticks", C.c_uint32), ("has_torque_limit", C.c_uint8), ("accumulation", C.c_uint8),
                     ("n_channels", C.c_uint8), ("channels", ChannelCfg * MAX_CHANNELS)]
@@ -36,10 +46,12 @@ def structs(real):
 
     class View(C.Structure):
         _fields_ = [("kp_nm_per_rad", real), ("kv_nms_per_rad", real), ("kf", real * MAX_CHANNELS), ("theta_f_rad", real),
-                    ("integrals", real * MAX_CHANNELS), ("v_ctrl", real), ("dt_margin", real), ("tau_nm", real), ("theta_rad", real),
+                    ("integrals", real * MAX_CHANNELS), ("v_ctrl", real), ("dt_margin", real), ("tau_nm", real), ("theta_rad", C.c_double),
+                    ("fault_reason", Reason), ("refusal_reason", Reason),
                     ("overruns", C.c_uint32), ("requests", C.c_uint32), ("faults", C.c_uint16), ("channel_flags", C.c_uint16),
                     ("refusal_flags", C.c_uint16), ("state", C.c_uint8), ("last_result", C.c_uint8), ("active_channels", C.c_uint8),
-                    ("refusal", C.c_uint8), ("op_counter_echo", C.c_uint8), ("theta_seen", C.c_uint8), ("ch_active", C.c_uint8)]
+                    ("refusal", C.c_uint8), ("op_counter_echo", C.c_uint8), ("theta_seen", C.c_uint8), ("ch_active", C.c_uint8),
+                    ("out_ok", C.c_uint8), ("joint_seen", C.c_uint8), ("driver_status", C.c_uint8)]
 
     return ChannelCfg, Config, Record, View
 
@@ -50,7 +62,7 @@ class Frame(C.Structure):
 
 class E2EStats(C.Structure):
     _fields_ = [("received", C.c_uint32), ("accepted", C.c_uint32), ("ignored", C.c_uint32), ("lost", C.c_uint32),
-                ("dropped", C.c_uint32 * 6)]
+                ("dropped", C.c_uint32 * len(Drop))]
 
 
 ChannelCfg, Config, Record, View = structs(C.c_double)
@@ -104,6 +116,7 @@ def make_config(fw_config, sources, bus_fault_ticks: int = 3, cls=Config):
     c.has_torque_limit = lim.torque_limit_nm is not None
     c.torque_limit_nm = lim.torque_limit_nm or 0.0
     c.theta_min_rad, c.theta_max_rad, c.theta_f_rad = lim.theta_min_rad, lim.theta_max_rad, fw_config.theta_f_rad
+    c.theta_margin_rad, c.max_hub_velocity_rad_s, c.encoder_step_rad = lim.theta_margin_rad, lim.max_hub_velocity_rad_s, lim.encoder_step_rad
     c.max_input_age_s, c.channel_fade_s = fw_config.max_input_age_s, fw_config.channel_fade_s
     c.channel_recover_s, c.driver_ready_timeout_s = fw_config.channel_recover_s, fw_config.driver_ready_timeout_s
     c.overrun_fault_count, c.bus_fault_ticks = fw_config.overrun_fault_count, bus_fault_ticks

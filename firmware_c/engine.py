@@ -16,7 +16,7 @@ from firmware_model.faults import describe
 from firmware_model.telemetry import TickRecord
 from hal.bus import Port
 from hal.codec import Drop
-from hal.drivers import FlexrigDriver
+from hal.drivers import DriverSetup, FlexrigDriver
 from hal.ports import ChannelSource
 
 from . import binding as B
@@ -157,23 +157,51 @@ class CFirmware:
         chans = tuple(Channel(c.kind, c.location_m, float(v.kf[i]), c.range_f) for i, c in enumerate(self._channels))
         return Gains(v.kp_nm_per_rad, v.kv_nms_per_rad, chans)
 
+    # ---- the model's words for the C's codes (firmware_model/firmware.py says them the same way)
+    def _reason(self, r: B.Reason) -> str:
+        lim = self.config.limits
+        if r.kind == B.WHY_NOT_FINITE:
+            return "hub angle nan rad, velocity nan rad/s"  # the C's only non-finite sample: none received yet
+        if r.kind == B.WHY_OUTSIDE_LIMITS:
+            return (f"hub angle {r.a:.6g} rad is outside the joint limits [{lim.theta_min_rad}, {lim.theta_max_rad}] rad "
+                    f"widened by theta_margin_rad {lim.theta_margin_rad} rad")
+        if r.kind == B.WHY_TOO_FAST:
+            return f"hub velocity {r.a:.6g} rad/s exceeds max_hub_velocity_rad_s {lim.max_hub_velocity_rad_s} rad/s"
+        if r.kind == B.WHY_JUMP:
+            return (f"hub angle jumped {r.a:+.6g} rad in {r.b:.6g} s (at most {r.c:.6g} rad at "
+                    f"max_hub_velocity_rad_s {lim.max_hub_velocity_rad_s} rad/s)")
+        return ""
+
+    @property
+    def fault_reasons(self) -> dict[Fault, str]:
+        why = self._reason(self.view().fault_reason)
+        return {Fault.ENCODER_INVALID: why} if why else {}
+
     @property
     def refusal(self) -> str:
         v = self.view()
         if v.refusal == 1:
             return "no torque limit is set (torque_limit_nm in the rig file, or --torque-cap)"
         if v.refusal == 2:
-            return "; ".join(describe(Fault(v.refusal_flags)))
+            why = self._reason(v.refusal_reason)
+            flags = Fault(v.refusal_flags)
+            return "; ".join(f"{d} ({why})" if f is Fault.ENCODER_INVALID and why else d
+                             for f, d in zip((f for f in Fault if f and f in flags), describe(flags)))
         if v.refusal == 3:
             return f"the driver did not become ready within driver_ready_timeout_s = {self.config.driver_ready_timeout_s} s"
+        if v.refusal == 4:
+            lim = self.config.limits
+            th = v.theta_rad if v.theta_seen else math.nan
+            return f"the hub is at {th:.4f} rad, outside the joint limits [{lim.theta_min_rad}, {lim.theta_max_rad}] rad"
         return ""
 
     def status(self) -> Status:
         v = self.view()
         n = len(self._channels)
+        nan = math.nan
         return Status(State(v.state), Fault(v.faults | v.channel_flags), CommandResult(v.last_result),
-                      v.theta_rad if v.theta_seen else math.nan, v.tau_nm, tuple(v.integrals[:n]), v.v_ctrl, v.dt_margin,
-                      v.overruns, v.active_channels)
+                      v.theta_rad if v.theta_seen else nan, v.tau_nm, tuple(v.integrals[:n]), v.v_ctrl if v.out_ok else nan,
+                      v.dt_margin if v.out_ok else nan, v.overruns, v.active_channels)
 
     @property
     def last_record(self) -> TickRecord | None:
@@ -214,15 +242,21 @@ class _CDriver:
         self.feedback = FlexrigDriver.feedback
         self.joint_message = FlexrigDriver.joint_message
         self.sensors = {FlexrigDriver.joint_message: _CJointPort(engine)}
+        self._profile = FlexrigDriver(DriverSetup(), None, engine.port.codec)  # its value-table words
 
     def safe_stop(self, port: Port, t: float | None) -> None:
         for fid, data in self.engine.fw.safe_stop_frames():
             port.send_raw(fid, data, t)
 
     def problem(self, t: float) -> str:
+        """FlexrigDriver.problem's words, from the C's joint port."""
         if self.engine.fw.port_updates(B.SRC_COUNT) == 0:
             return "no MotorFeedback from the hub driver"
-        return ""
+        st = self.engine.fw.view().driver_status
+        if st in self._profile.healthy:
+            return ""
+        names = self._profile.status_names
+        return f"hub driver reports {names[st]}" if st in names else f"hub driver reports DriverStatus {st}, which its DBC does not define"
 
 
 class CEngine(CFirmware):
@@ -253,10 +287,9 @@ class CEngine(CFirmware):
             out.append(m)
         if log is not None:
             for m in out:
-                if not (m.is_error_frame or m.is_remote_frame):
-                    if t is not None:
-                        m.timestamp = t
-                    log.on_message_received(m)
+                if t is not None:
+                    m.timestamp = t
+                log.on_message_received(m)
         return out
 
     def read(self, t: float, period: float):
@@ -304,9 +337,10 @@ class CEngine(CFirmware):
             self.port.wait(min(remaining, 0.05))
 
 
-def make_c_firmware(port: Port, rig) -> tuple[CEngine, CEngine]:
-    """(controller, hardware) for the Loop, as simrun.make_firmware returns for the Python engine."""
+def make_c_firmware(port: Port, rig, config: FirmwareConfig | None = None) -> tuple[CEngine, CEngine]:
+    """(controller, hardware) for the Loop, as simrun.make_firmware returns for the Python engine
+    (config: the rig's firmware config with the driver's encoder step, as make_firmware makes it)."""
     if rig.driver.profile != "flexrig":
         raise CBuildError(f"--engine c runs the flexrig driver profile only (this rig's driver is {rig.driver.profile})")
-    eng = CEngine(port, rig.firmware, rig.channel_sources())
+    eng = CEngine(port, config or rig.firmware, rig.channel_sources())
     return eng, eng

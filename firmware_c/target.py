@@ -172,9 +172,12 @@ def _tmp_root() -> Path:
 
 # ---- vectors in and results out -------------------------------------------------------------
 def write_vectors(vec: Vector, path: Path) -> None:
-    cfg = make_config(vec.rig.firmware, vec.rig.channel_sources())
+    from .vectors import firmware_config
+
+    cfg = make_config(firmware_config(vec.rig), vec.rig.channel_sources())
     out = bytearray(b"FWV1" + struct.pack("<I", len(vec.ticks)))
-    out += struct.pack("<10d", cfg.kp_nm_per_rad, cfg.kv_nms_per_rad, cfg.torque_limit_nm, cfg.theta_min_rad, cfg.theta_max_rad,
+    out += struct.pack("<13d", cfg.kp_nm_per_rad, cfg.kv_nms_per_rad, cfg.torque_limit_nm, cfg.theta_min_rad, cfg.theta_max_rad,
+                       cfg.theta_margin_rad, cfg.max_hub_velocity_rad_s, cfg.encoder_step_rad,
                        cfg.theta_f_rad, cfg.max_input_age_s, cfg.channel_fade_s, cfg.channel_recover_s, cfg.driver_ready_timeout_s)
     out += struct.pack("<IIBBBx", cfg.overrun_fault_count, cfg.bus_fault_ticks, cfg.has_torque_limit, cfg.accumulation, cfg.n_channels)
     for c in cfg.channels:

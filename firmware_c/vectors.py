@@ -136,8 +136,14 @@ class ReplayBus(can.BusABC):
         return (self.queue.pop(0) if self.queue else None), False
 
 
-def replay_model(vec: Vector) -> tuple[list[list], list]:
-    """The Python firmware (firmware_model + hal.firmware_io) on the vector's received frames."""
+def words(fw) -> tuple:
+    """What a firmware says in words after a tick: its latched faults' reasons and its refusal."""
+    return tuple(sorted((f.name, w) for f, w in fw.fault_reasons.items())), fw.refusal
+
+
+def replay_model(vec: Vector, said: list | None = None) -> tuple[list[list], list]:
+    """The Python firmware (firmware_model + hal.firmware_io) on the vector's received frames
+    (said: gets words() after every tick)."""
     from flexrig.simrun import make_firmware
 
     bus = ReplayBus()
@@ -152,20 +158,34 @@ def replay_model(vec: Vector) -> tuple[list[list], list]:
         cmd = fw.update(tk.t, tk.period, hw.read(tk.t, tk.period))
         hw.write(tk.t, tk.period, cmd)
         out.append(bus.sent)
+        if said is not None:
+            said.append(words(fw))
     bus.shutdown()
     return out, list(fw.records)
 
 
-def replay_c(vec: Vector, with_firmware: bool = False):
+def firmware_config(rig):
+    """The rig's firmware config as flexrig.simrun.make_firmware gives it (the driver's encoder step)."""
+    from dataclasses import replace
+
+    from hal.drivers import FlexrigDriver, DriverSetup
+
+    step = FlexrigDriver(DriverSetup(), None, rig.codec()).encoder_step_rad()
+    return replace(rig.firmware, limits=replace(rig.firmware.limits, encoder_step_rad=step))
+
+
+def replay_c(vec: Vector, with_firmware: bool = False, said: list | None = None):
     """The C firmware (host build) on the vector's received frames: (frames per tick, records)
     (and the CFirmware, with_firmware)."""
-    fw = CFirmware(vec.rig.firmware, vec.rig.channel_sources())
+    fw = CFirmware(firmware_config(vec.rig), vec.rig.channel_sources())
     fw.boot()
     out = []
     for tk in vec.ticks:
         fw.tick(tk.t, tk.period, [message(f) for f in tk.rx])
         out.append(fw.tx_frames())
         fw.tx_result(tk.torque_sent)
+        if said is not None:
+            said.append(words(fw))
     return (out, fw.records, fw) if with_firmware else (out, fw.records)
 
 

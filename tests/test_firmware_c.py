@@ -137,9 +137,60 @@ def fuzz(vec: Vector, seed: int, rate: float) -> Vector:
 @pytest.mark.parametrize("seed,rate", [(1, 0.02), (2, 0.1), (3, 0.3), (4, 0.6)])
 def test_fuzzed_stream_byte_identical(seed, rate):
     vec = fuzz(recorded("kf500", sim_rig(), 2.0), seed, rate)
-    expected, records = replay_model(vec)
+    model_said, c_said = [], []
+    expected, records = replay_model(vec, model_said)
     assert len({r.state for r in records}) >= 2  # the fuzz moved the state machine
     assert_back_to_back(vec, expected, records)
+    replay_c(vec, said=c_said)
+    for k, (a, b) in enumerate(zip(model_said, c_said)):  # the same reasons and refusals, in the same words
+        assert a == b, f"tick {k}: the model says {a}, the C {b}"
+    assert any(r.faults for r in records)
+
+
+def _lying_encoder(vec: Vector, k0: int, ticks: int, change) -> Vector:
+    """The recorded stream with the hub driver's samples from tick k0 on changed by change(values),
+    each re-sealed with its own AliveCounter (a driver that lies, not a corrupted frame)."""
+    codec = Codec()
+    spec = codec.spec("MotorFeedback")
+    out = []
+    for k, tk in enumerate(vec.ticks):
+        rx = list(tk.rx)
+        if k0 <= k < k0 + ticks:
+            for j, f in enumerate(rx):
+                if f[0] == spec.frame_id:
+                    v = spec.message.decode(f[1], decode_choices=False)
+                    codec.set_counter("MotorFeedback", int(v.pop("AliveCounter")))
+                    v.pop("CRC")
+                    rx[j] = operator_frames(codec, "MotorFeedback", change(v))
+        out.append(Tick(tk.t, tk.period, rx, [], True))
+    return Vector(vec.name + "-lying", vec.rig, out)
+
+
+@pytest.mark.parametrize("what", ["jump", "too-fast", "outside"])
+def test_implausible_hub_samples_byte_identical(what):
+    """The safety boundary's plausibility checks, in the same ticks, flags and words."""
+    change = {"jump": lambda v: dict(v, EncoderAngle=v["EncoderAngle"] + 0.5),
+              "too-fast": lambda v: dict(v, HubVelocity=20.0),
+              "outside": lambda v: dict(v, EncoderAngle=3.5)}[what]
+    vec = _lying_encoder(recorded("kf500", sim_rig(), 2.0), 800, 5, change)
+    model_said, c_said = [], []
+    expected, records = replay_model(vec, model_said)
+    assert records[-1].state == 4 and records[-1].faults & 0x2  # FAULT, ENCODER_INVALID latched
+    assert model_said[-1][0]  # with its reason in words
+    assert_back_to_back(vec, expected, records)
+    replay_c(vec, said=c_said)
+    assert model_said == c_said
+
+
+def test_arming_outside_the_joint_limits_is_refused_alike():
+    """A hub at rest outside the joint limits (but inside the margin): the arm is refused, in the same words."""
+    vec = _lying_encoder(recorded("kf500", sim_rig(), 2.0), 0, 2000, lambda v: dict(v, EncoderAngle=3.25, HubVelocity=0.0))
+    model_said, c_said = [], []
+    expected, records = replay_model(vec, model_said)
+    assert records[-1].state == 1 and "outside the joint limits" in model_said[-1][1]
+    assert_back_to_back(vec, expected, records)
+    replay_c(vec, said=c_said)
+    assert model_said == c_said
 
 
 def test_fuzzed_two_channel_stream_byte_identical():

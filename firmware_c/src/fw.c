@@ -11,6 +11,9 @@ static void copy_config(fw_config_t *dst, const fw_config_t *src)
     dst->torque_limit_nm = src->torque_limit_nm;
     dst->theta_min_rad = src->theta_min_rad;
     dst->theta_max_rad = src->theta_max_rad;
+    dst->theta_margin_rad = src->theta_margin_rad;
+    dst->max_hub_velocity_rad_s = src->max_hub_velocity_rad_s;
+    dst->encoder_step_rad = src->encoder_step_rad;
     dst->theta_f_rad = src->theta_f_rad;
     dst->max_input_age_s = src->max_input_age_s;
     dst->channel_fade_s = src->channel_fade_s;
@@ -65,8 +68,19 @@ void fw_view(const fw_t *fw, fw_view_t *v)
     v->v_ctrl = out_ok ? fw->out.v_ctrl : FW_REAL(0.0);
     v->dt_margin = out_ok ? fw->out.dt_margin : FW_REAL(0.0);
     v->tau_nm = fw->last_tau;
-    v->theta_rad = fw->last_theta;
+    v->theta_rad = fw->last_theta_wide;
     v->theta_seen = fw->last_theta_seen;
+    const fw_reason_t *src[2] = {&fw->fault_reason, &fw->refusal_reason};
+    fw_reason_t *dst[2] = {&v->fault_reason, &v->refusal_reason};
+    for (unsigned i = 0u; i < 2u; i++) { /* field by field: no memcpy */
+        dst[i]->a = src[i]->a;
+        dst[i]->b = src[i]->b;
+        dst[i]->c = src[i]->c;
+        dst[i]->kind = src[i]->kind;
+    }
+    v->out_ok = out_ok;
+    v->joint_seen = fw->joint_port.seen;
+    v->driver_status = fw->joint_msg.driver_status;
     v->overruns = fw->overruns;
     v->requests = fw->requests;
     v->faults = fw->faults;

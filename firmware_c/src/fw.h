@@ -35,6 +35,9 @@ typedef struct {
     fw_real_t theta_f_rad;
     fw_wide_t theta_min_rad;
     fw_wide_t theta_max_rad;
+    fw_wide_t theta_margin_rad;       /* a hub sample beyond the limits by more than this is implausible */
+    fw_wide_t max_hub_velocity_rad_s; /* the fastest the hub can turn */
+    fw_wide_t encoder_step_rad;       /* one count of the joint encoder (the angle-step check's slack) */
     fw_time_t max_input_age_s;
     fw_time_t channel_fade_s;
     fw_time_t channel_recover_s;
@@ -72,6 +75,8 @@ typedef struct {
 typedef struct {
     fw_real_t theta_rad;
     fw_real_t thetadot_rad_s;
+    fw_wide_t theta_wide; /* the same hub sample in double, for the plausibility checks */
+    fw_wide_t thetadot_wide;
     fw_real_t f[FW_MAX_CHANNELS];
     fw_wide_t f_wide[FW_MAX_CHANNELS]; /* the same f in double, for the range check */
     fw_time_t joint_age_s;
@@ -101,7 +106,15 @@ typedef struct {
 } fw_e2e_stats_t;
 
 /* Why the last arm request was refused (firmware_model's Firmware.refusal, as a code). */
-enum { FW_REFUSAL_NONE = 0, FW_REFUSAL_NO_TORQUE_LIMIT = 1, FW_REFUSAL_INPUTS = 2, FW_REFUSAL_DRIVER_TIMEOUT = 3 };
+enum { FW_REFUSAL_NONE = 0, FW_REFUSAL_NO_TORQUE_LIMIT = 1, FW_REFUSAL_INPUTS = 2, FW_REFUSAL_DRIVER_TIMEOUT = 3, FW_REFUSAL_OUTSIDE_LIMITS = 4 };
+
+/* Why ENCODER_INVALID was raised (firmware_model's cause_reasons, as a code and its numbers;
+ * the host binding words it as the model does). */
+enum { FW_WHY_NONE = 0, FW_WHY_NOT_FINITE = 1, FW_WHY_OUTSIDE_LIMITS = 2, FW_WHY_TOO_FAST = 3, FW_WHY_JUMP = 4 };
+typedef struct {
+    fw_wide_t a, b, c; /* OUTSIDE_LIMITS: angle; TOO_FAST: velocity; JUMP: step, elapsed, bound */
+    uint8_t kind;      /* FW_WHY_* */
+} fw_reason_t;
 
 /* The last tick as firmware_model.telemetry.TickRecord has it. */
 typedef struct {
@@ -141,8 +154,16 @@ typedef struct {
     fw_law_state_t law;
     fw_law_out_t out;
     bool has_out;
-    fw_real_t last_theta;
+    fw_real_t last_theta;  /* the last plausible hub angle (what the status reports) */
+    fw_wide_t last_theta_wide;
     bool last_theta_seen;
+    bool joint_prev_seen;  /* the last finite hub sample: (sample time, angle) */
+    fw_time_t joint_prev_t;
+    fw_wide_t joint_prev_theta;
+    fw_wide_t plausible_lo, plausible_hi; /* the joint limits widened by the margin (computed once) */
+    fw_reason_t enc_reason;     /* this tick's ENCODER_INVALID cause */
+    fw_reason_t fault_reason;   /* why ENCODER_INVALID latched (cleared by reset) */
+    fw_reason_t refusal_reason; /* the cause behind the last refusal */
     fw_real_t last_tau;
     bool has_armed_at;
     fw_time_t armed_at;
@@ -161,6 +182,7 @@ typedef struct {
     uint32_t requests;
     uint32_t failed_ticks;
     fw_time_t status_due[FWG_N_STATUS];
+    fw_time_t status_cycle_s[FWG_N_STATUS]; /* the DBC's cycle times, ms / 1000.0 as hal.codec computes them, once */
     uint8_t tx_counter[FWG_N_MESSAGES];
     uint8_t rx_last[FWG_N_MESSAGES];
     bool rx_has_last[FWG_N_MESSAGES];
@@ -205,7 +227,9 @@ typedef struct {
     fw_real_t v_ctrl;    /* 0 unless the law ran and was valid (Status) */
     fw_real_t dt_margin; /* likewise */
     fw_real_t tau_nm;
-    fw_real_t theta_rad; /* valid when theta_seen */
+    fw_wide_t theta_rad; /* the last plausible hub angle, valid when theta_seen */
+    fw_reason_t fault_reason;
+    fw_reason_t refusal_reason;
     uint32_t overruns;
     uint32_t requests;
     uint16_t faults;        /* latched */
@@ -218,6 +242,9 @@ typedef struct {
     uint8_t op_counter_echo;
     uint8_t theta_seen;
     uint8_t ch_active; /* bit i: channel i in service */
+    uint8_t out_ok;    /* the law ran and was valid on the last tick (else v_ctrl, dt_margin are NaN) */
+    uint8_t joint_seen;
+    uint8_t driver_status;
 } fw_view_t;
 
 void fw_view(const fw_t *fw, fw_view_t *v);

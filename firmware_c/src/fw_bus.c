@@ -18,6 +18,7 @@ void fw_bus_init(fw_t *fw)
     fw->failed_ticks = 0u;
     for (unsigned i = 0u; i < FWG_N_STATUS; i++) {
         fw->status_due[i] = 0.0;
+        fw->status_cycle_s[i] = (fw_time_t)fwg_status_cycle_ms[i] / 1000.0;
     }
     for (unsigned i = 0u; i < FWG_N_MESSAGES; i++) {
         fw->tx_counter[i] = 0u;
@@ -46,13 +47,14 @@ static void operator_command(fw_t *fw, const uint8_t *data, uint8_t len)
     flexrig_operator_command_unpack(&m, data, len);
     fw->op_counter_echo = m.alive_counter;
     fw_real_t setpoint = flexrig_operator_command_setpoint_decode(m.setpoint);
-    fw_wide_t wide = (fw_wide_t)m.setpoint * FWG_OPERATOR_COMMAND_SETPOINT_SCALE_W + FWG_OPERATOR_COMMAND_SETPOINT_OFFSET_W;
+    fw_wide_t wide = FWG_OPERATOR_COMMAND_SETPOINT_DECODE_W(m.setpoint);
     switch (m.request) {
     case FWG_REQUEST_ARM: fw_req_arm(fw); break;
     case FWG_REQUEST_DISARM: fw_req_disarm(fw); break;
     case FWG_REQUEST_RESET: fw_req_reset(fw); break; /* the flexrig driver has no errors to clear */
     case FWG_REQUEST_SETPOINT: fw_req_setpoint(fw, setpoint, wide); break;
-    default: break; /* NONE and codes outside the table: no request */
+    case FWG_REQUEST_NONE: break; /* a no-op: an echo ping */
+    default: fw_req_invalid(fw); break; /* a code the DBC does not define: rejected */
     }
 }
 
@@ -109,9 +111,6 @@ static void dispatch(fw_t *fw, fw_time_t t, int msg, const fw_frame_t *fr)
 
 void fw_receive(fw_t *fw, fw_time_t t, const fw_frame_t *frame)
 {
-    if (frame->flags & (FW_FRAME_ERROR | FW_FRAME_REMOTE)) {
-        return; /* hal.bus.Port.poll passes over them before the E2E checks, uncounted */
-    }
     int msg = fw_e2e_receive(fw, frame);
     if (msg >= 0) {
         dispatch(fw, t, msg, frame);
@@ -128,20 +127,21 @@ static void channel_input(fw_t *fw, fw_time_t t, unsigned i)
     bool ok = true;
     if (c->source == FW_SRC_STRAIN0) {
         v = flexrig_strain_sample_strain0_decode(fw->strain_msg.strain0);
-        w = (fw_wide_t)fw->strain_msg.strain0 * FWG_STRAIN_SAMPLE_STRAIN0_SCALE_W + FWG_STRAIN_SAMPLE_STRAIN0_OFFSET_W;
+        w = FWG_STRAIN_SAMPLE_STRAIN0_DECODE_W(fw->strain_msg.strain0);
         ok = fw->strain_msg.amp_status == FWG_AMP_STATUS_OK;
     } else if (c->source == FW_SRC_STRAIN1) {
         v = flexrig_strain_sample_strain1_decode(fw->strain_msg.strain1);
-        w = (fw_wide_t)fw->strain_msg.strain1 * FWG_STRAIN_SAMPLE_STRAIN1_SCALE_W + FWG_STRAIN_SAMPLE_STRAIN1_OFFSET_W;
+        w = FWG_STRAIN_SAMPLE_STRAIN1_DECODE_W(fw->strain_msg.strain1);
         ok = fw->strain_msg.amp_status == FWG_AMP_STATUS_OK;
     } else {
         v = flexrig_tip_accel_tip_acceleration_decode(fw->accel_msg.tip_acceleration);
-        w = (fw_wide_t)fw->accel_msg.tip_acceleration * FWG_TIP_ACCEL_TIP_ACCELERATION_SCALE_W + FWG_TIP_ACCEL_TIP_ACCELERATION_OFFSET_W;
+        w = FWG_TIP_ACCEL_TIP_ACCELERATION_DECODE_W(fw->accel_msg.tip_acceleration);
         ok = fw->accel_msg.accel_status == FWG_ACCEL_STATUS_OK;
     }
     fw->in.f_seen[i] = port->seen;
     fw->in.f[i] = port->seen ? v * (fw_real_t)c->scale : FW_REAL(0.0);
-    fw->in.f_wide[i] = port->seen ? w * c->scale : 0.0;
+    /* the double f decides only against a finite range_f: with none, every finite f is in range */
+    fw->in.f_wide[i] = port->seen && c->range_f <= 1.7976931348623157e308 ? w * c->scale : 0.0;
     fw->in.f_age_s[i] = port->seen ? t - port->seen_t : 0.0;
     fw->in.f_valid[i] = !c->has_status || !port->seen || ok; /* no sample yet reads as status 0 */
 }
@@ -156,8 +156,10 @@ void fw_bus_read(fw_t *fw, fw_time_t t, const fw_frame_t *rx, size_t n_rx)
     in->joint_seen = jp->seen;
     in->theta_rad = jp->seen ? flexrig_motor_feedback_encoder_angle_decode(fw->joint_msg.encoder_angle) : FW_REAL(0.0);
     in->thetadot_rad_s = jp->seen ? flexrig_motor_feedback_hub_velocity_decode(fw->joint_msg.hub_velocity) : FW_REAL(0.0);
+    in->theta_wide = FWG_MOTOR_FEEDBACK_ENCODER_ANGLE_DECODE_W(fw->joint_msg.encoder_angle);
+    in->thetadot_wide = FWG_MOTOR_FEEDBACK_HUB_VELOCITY_DECODE_W(fw->joint_msg.hub_velocity);
     in->joint_age_s = jp->seen ? t - jp->seen_t : 0.0;
-    in->driver_fault = jp->seen && FWG_DRIVER_FAULT_STATUS(fw->joint_msg.driver_status);
+    in->driver_fault = jp->seen && !FWG_DRIVER_HEALTHY_STATUS(fw->joint_msg.driver_status);
     in->driver_ready = true; /* the flexrig driver applies torque whenever enabled */
     for (unsigned i = 0u; i < fw->cfg.n_channels; i++) {
         channel_input(fw, t, i);
@@ -194,11 +196,29 @@ static int32_t encode(fw_real_t v, fw_real_t scale, fw_real_t offset, fw_real_t 
 
 #define ENCODE(MSG, SIG, v) encode((v), FWG_##MSG##_##SIG##_SCALE, FWG_##MSG##_##SIG##_OFFSET, FWG_##MSG##_##SIG##_MIN, FWG_##MSG##_##SIG##_MAX)
 
-static fw_real_t finite_or_zero(fw_real_t x)
+/* A status value the firmware reports but does not bound (hal.codec.Codec.encode with
+ * mark_out_of_range): a value that does not exist (the model's NaN: `exists` false, or not a
+ * number) goes out as the signal's NOT_AVAILABLE entry, one that does not fit as OUT_OF_RANGE. */
+static int32_t encode_marked(bool exists, fw_real_t v, fw_real_t scale, fw_real_t offset, fw_real_t lo, fw_real_t hi, int has_oor, int32_t oor,
+                             int has_na, int32_t na)
 {
-    return fw_isfinite(x) ? x : FW_REAL(0.0);
+    bool nan = !exists || v != v;
+    if (!nan && lo <= v && v <= hi) {
+        return encode(v, scale, offset, lo, hi);
+    }
+    if (nan && has_na) {
+        return na;
+    }
+    return has_oor ? oor : encode(v, scale, offset, lo, hi); /* (every marked signal here has OUT_OF_RANGE) */
 }
 
+#define ENCODE_MARKED(MSG, SIG, exists, v)                                                                                          \
+    encode_marked((exists), (v), FWG_##MSG##_##SIG##_SCALE, FWG_##MSG##_##SIG##_OFFSET, FWG_##MSG##_##SIG##_MIN, FWG_##MSG##_##SIG##_MAX, \
+                  FWG_##MSG##_##SIG##_HAS_OUT_OF_RANGE, FWG_##MSG##_##SIG##_OUT_OF_RANGE, FWG_##MSG##_##SIG##_HAS_NOT_AVAILABLE,        \
+                  FWG_##MSG##_##SIG##_NOT_AVAILABLE)
+
+/* The torque signals have no markers: the rig file's validation (flexrig.rigfile.check_signal_ranges)
+ * makes the torque limit fit them, so encode()'s clip is never reached (the model would refuse). */
 static void torque_frame(fw_t *fw, fw_frame_t *fr, fw_real_t torque, bool enable)
 {
     struct flexrig_torque_command_t m = {0u, 0u, 0u, 0};
@@ -217,23 +237,21 @@ static void status_frame(fw_t *fw, unsigned which, fw_frame_t *fr)
     if (which == FWG_STATUS_FW_STATUS) {
         struct flexrig_fw_status_t m = {0u, counter, fw->state, fw_shown_faults(fw), fw->last_result, fw_active_channels(fw),
                                         (uint8_t)(fw->overruns < 255u ? fw->overruns : 255u), 0};
-        m.hub_angle_fw = (int16_t)ENCODE(FW_STATUS, HUB_ANGLE_FW, fw->last_theta_seen ? finite_or_zero(fw->last_theta) : FW_REAL(0.0));
+        m.hub_angle_fw = (int16_t)ENCODE_MARKED(FW_STATUS, HUB_ANGLE_FW, fw->last_theta_seen, fw->last_theta);
         flexrig_fw_status_pack(fr->data, &m, sizeof fr->data);
     } else if (which == FWG_STATUS_FW_TELEMETRY) {
         struct flexrig_fw_telemetry_t m = {0u, counter, fw->op_counter_echo, 0, 0u, 0};
         m.torque_fw = (int16_t)ENCODE(FW_TELEMETRY, TORQUE_FW, fw->last_tau);
-        m.lyapunov_ctrl = (uint16_t)ENCODE(FW_TELEMETRY, LYAPUNOV_CTRL, out_ok ? finite_or_zero(fw->out.v_ctrl) : FW_REAL(0.0));
-        m.dt_margin = (int16_t)ENCODE(FW_TELEMETRY, DT_MARGIN, out_ok ? finite_or_zero(fw->out.dt_margin) : FW_REAL(0.0));
+        m.lyapunov_ctrl = (uint16_t)ENCODE_MARKED(FW_TELEMETRY, LYAPUNOV_CTRL, out_ok, fw->out.v_ctrl);
+        m.dt_margin = (int16_t)ENCODE_MARKED(FW_TELEMETRY, DT_MARGIN, out_ok, fw->out.dt_margin);
         flexrig_fw_telemetry_pack(fr->data, &m, sizeof fr->data);
     } else {
-        fw_real_t acc[FW_MAX_CHANNELS] = {FW_REAL(0.0), FW_REAL(0.0), FW_REAL(0.0)};
-        for (unsigned i = 0u; i < fw->cfg.n_channels; i++) {
-            acc[i] = finite_or_zero(fw->law.integrals[i]);
-        }
+        unsigned n = fw->cfg.n_channels; /* a channel not fitted: not available */
+        const fw_real_t *I = fw->law.integrals;
         struct flexrig_fw_accum_t m = {0u, counter, 0, 0, 0};
-        m.accum0 = (int16_t)ENCODE(FW_ACCUM, ACCUM0, acc[0]);
-        m.accum1 = (int16_t)ENCODE(FW_ACCUM, ACCUM1, acc[1]);
-        m.accum2 = (int16_t)ENCODE(FW_ACCUM, ACCUM2, acc[2]);
+        m.accum0 = (int16_t)ENCODE_MARKED(FW_ACCUM, ACCUM0, n > 0u, I[0]);
+        m.accum1 = (int16_t)ENCODE_MARKED(FW_ACCUM, ACCUM1, n > 1u, I[1]);
+        m.accum2 = (int16_t)ENCODE_MARKED(FW_ACCUM, ACCUM2, n > 2u, I[2]);
         flexrig_fw_accum_pack(fr->data, &m, sizeof fr->data);
     }
     fw_e2e_seal(fr, msg);
@@ -246,12 +264,12 @@ size_t fw_bus_write(fw_t *fw, fw_time_t t, fw_frame_t *tx, size_t max_tx)
         torque_frame(fw, &tx[n++], fw->last_tau, fw->state == FWG_STATE_RUNNING);
     }
     bool due[FWG_N_STATUS];
+    fw_time_t now = t + FW_SCHEDULE_EPS; /* (the model computes this sum per message: the same value) */
     for (unsigned i = 0u; i < FWG_N_STATUS; i++) { /* hal.bus.Schedule.due_now: absolute deadlines, due += cycle */
-        fw_time_t cycle = (fw_time_t)fwg_status_cycle_ms[i] / 1000.0;
-        due[i] = t + FW_SCHEDULE_EPS >= fw->status_due[i];
+        due[i] = now >= fw->status_due[i];
         if (due[i]) {
-            while (fw->status_due[i] <= t + FW_SCHEDULE_EPS) {
-                fw->status_due[i] += cycle;
+            while (fw->status_due[i] <= now) {
+                fw->status_due[i] += fw->status_cycle_s[i];
             }
         }
     }

@@ -21,13 +21,32 @@ void fw_ctrl_init(fw_t *fw)
     fw_law_zero(&fw->law);
     fw->has_out = false;
     fw->last_theta = FW_REAL(0.0);
+    fw->last_theta_wide = 0.0;
     fw->last_theta_seen = false;
+    fw->joint_prev_seen = false;
+    fw->plausible_lo = fw->cfg.theta_min_rad - fw->cfg.theta_margin_rad; /* Limits.plausible_theta_rad */
+    fw->plausible_hi = fw->cfg.theta_max_rad + fw->cfg.theta_margin_rad;
+    fw->joint_prev_t = 0.0;
+    fw->joint_prev_theta = 0.0;
+    fw_reason_t *rs[3] = {&fw->enc_reason, &fw->fault_reason, &fw->refusal_reason};
+    for (unsigned i = 0u; i < 3u; i++) { /* field by field: a struct copy may be a memcpy call */
+        rs[i]->a = rs[i]->b = rs[i]->c = 0.0;
+        rs[i]->kind = FW_WHY_NONE;
+    }
     fw->last_tau = FW_REAL(0.0);
     fw->has_armed_at = false;
     fw->armed_at = 0.0;
     fw->overruns = 0u;
     fw->refusal = FW_REFUSAL_NONE;
     fw->refusal_flags = 0u;
+}
+
+static void copy_reason(fw_reason_t *dst, const fw_reason_t *src)
+{
+    dst->a = src->a;
+    dst->b = src->b;
+    dst->c = src->c;
+    dst->kind = src->kind;
 }
 
 static uint8_t answer(fw_t *fw, uint8_t result)
@@ -76,7 +95,14 @@ static uint8_t refuse(fw_t *fw, uint8_t why, uint16_t flags)
 {
     fw->refusal = why;
     fw->refusal_flags = flags;
+    copy_reason(&fw->refusal_reason, &fw->enc_reason); /* the words of a refusal are those of its tick */
     return answer(fw, FWG_RESULT_REJECTED_NOT_READY);
+}
+
+/* Arming needs the hub inside the joint limits (its last plausible angle). */
+static bool outside_limits(const fw_t *fw)
+{
+    return !fw->last_theta_seen || !(fw->cfg.theta_min_rad <= fw->last_theta_wide && fw->last_theta_wide <= fw->cfg.theta_max_rad);
 }
 
 uint8_t fw_req_arm(fw_t *fw)
@@ -91,6 +117,9 @@ uint8_t fw_req_arm(fw_t *fw)
         uint16_t bad = unready(fw, fw->active_causes);
         if (bad) {
             return refuse(fw, FW_REFUSAL_INPUTS, bad);
+        }
+        if (outside_limits(fw)) {
+            return refuse(fw, FW_REFUSAL_OUTSIDE_LIMITS, 0u);
         }
     }
     fw->refusal = FW_REFUSAL_NONE;
@@ -124,6 +153,7 @@ uint8_t fw_req_reset(fw_t *fw)
         return answer(fw, FWG_RESULT_REJECTED_CAUSE_PRESENT);
     }
     fw->faults = 0u;
+    fw->fault_reason.kind = FW_WHY_NONE;
     return event(fw, FWG_EVENT_RESET);
 }
 
@@ -188,12 +218,65 @@ uint8_t fw_active_channels(const fw_t *fw)
 
 /* ---- the tick ------------------------------------------------------------------------------ */
 
+static void reason(fw_reason_t *r, uint8_t kind, fw_wide_t a, fw_wide_t b, fw_wide_t c)
+{
+    r->kind = kind;
+    r->a = a;
+    r->b = b;
+    r->c = c;
+}
+
+static fw_wide_t wabs(fw_wide_t x)
+{
+    return x < 0.0 ? -x : x;
+}
+
+/* Whether a finite hub sample cannot be true (Firmware._implausible_joint): outside the joint
+ * limits plus the margin, faster than the hub turns, or a jump from the previous sample beyond
+ * max velocity x (elapsed + one period) + one count.  Every finite sample becomes the reference
+ * for the next.  The plausibility checks of the hub live here, one rule each. */
+static bool implausible_joint(fw_t *fw, fw_time_t t, fw_time_t period)
+{
+    const fw_inputs_t *in = &fw->in;
+    const fw_config_t *c = &fw->cfg;
+    fw_wide_t th = in->theta_wide, thd = in->thetadot_wide, vmax = c->max_hub_velocity_rad_s;
+    fw_wide_t lo = fw->plausible_lo, hi = fw->plausible_hi;
+    fw_time_t sample_t = t - in->joint_age_s;
+    bool had = fw->joint_prev_seen;
+    fw_time_t prev_t = fw->joint_prev_t;
+    fw_wide_t prev_th = fw->joint_prev_theta;
+    fw->joint_prev_seen = true;
+    fw->joint_prev_t = sample_t;
+    fw->joint_prev_theta = th;
+    if (!(lo <= th && th <= hi)) {
+        reason(&fw->enc_reason, FW_WHY_OUTSIDE_LIMITS, th, 0.0, 0.0);
+        return true;
+    }
+    if (wabs(thd) > vmax) {
+        reason(&fw->enc_reason, FW_WHY_TOO_FAST, thd, 0.0, 0.0);
+        return true;
+    }
+    if (had && sample_t != prev_t) {
+        fw_time_t elapsed = sample_t - prev_t;
+        fw_wide_t bound = vmax * (elapsed + period) + c->encoder_step_rad;
+        if (!(wabs(th - prev_th) <= bound)) {
+            reason(&fw->enc_reason, FW_WHY_JUMP, th - prev_th, elapsed, bound);
+            return true;
+        }
+    }
+    return false;
+}
+
 /* Latching causes of the joint side, and each channel's problem (0: healthy). */
-static uint16_t check(const fw_t *fw, uint16_t *problems)
+static uint16_t check(fw_t *fw, fw_time_t t, fw_time_t period, uint16_t *problems)
 {
     const fw_inputs_t *in = &fw->in;
     uint16_t causes = 0u;
+    fw->enc_reason.kind = FW_WHY_NONE;
     if (!in->joint_seen || !(fw_isfinite(in->theta_rad) && fw_isfinite(in->thetadot_rad_s))) {
+        causes |= FWG_FAULT_ENCODER_INVALID;
+        reason(&fw->enc_reason, FW_WHY_NOT_FINITE, 0.0, 0.0, 0.0);
+    } else if (implausible_joint(fw, t, period)) {
         causes |= FWG_FAULT_ENCODER_INVALID;
     }
     if (!in->joint_seen || !(in->joint_age_s <= fw->cfg.max_input_age_s)) {
@@ -276,6 +359,9 @@ static void channel_health(fw_t *fw, fw_time_t t, const uint16_t *problems, fw_r
 
 static void fault(fw_t *fw, uint16_t flags)
 {
+    if ((flags & FWG_FAULT_ENCODER_INVALID) && !(fw->faults & FWG_FAULT_ENCODER_INVALID) && fw->enc_reason.kind != FW_WHY_NONE) {
+        copy_reason(&fw->fault_reason, &fw->enc_reason); /* why it latched, kept until a reset */
+    }
     fw->faults |= flags;
     if (fw->state != FWG_STATE_ESTOP) {
         transition(fw, FWG_EVENT_FAULT);
@@ -296,9 +382,10 @@ void fw_note_overruns(fw_t *fw, uint32_t consecutive)
 static void verify_arming(fw_t *fw, fw_time_t t, uint16_t causes)
 {
     uint16_t bad = unready(fw, causes);
-    if (bad) {
+    bool outside = !bad && outside_limits(fw);
+    if (bad || outside) {
         transition(fw, FWG_EVENT_DISARM);
-        refuse(fw, FW_REFUSAL_INPUTS, bad);
+        refuse(fw, bad ? FW_REFUSAL_INPUTS : FW_REFUSAL_OUTSIDE_LIMITS, bad);
         return;
     }
     if (!fw->has_armed_at) {
@@ -344,8 +431,13 @@ void fw_ctrl_update(fw_t *fw, fw_time_t t, fw_time_t period)
     fw_real_t fade[FW_MAX_CHANNELS] = {FW_REAL(1.0), FW_REAL(1.0), FW_REAL(1.0)};
 
     /* checks */
-    uint16_t causes = check(fw, problems);
+    uint16_t causes = check(fw, t, period, problems);
     fw->active_causes = causes;
+    if (!(causes & FWG_FAULT_ENCODER_INVALID)) { /* the status reports the last plausible angle */
+        fw->last_theta = fw->in.theta_rad;
+        fw->last_theta_wide = fw->in.theta_wide;
+        fw->last_theta_seen = true;
+    }
     channel_health(fw, t, problems, fade);
     fw_ctrl_boot(fw);
     fw->ticked = true;
@@ -381,7 +473,5 @@ void fw_ctrl_update(fw_t *fw, fw_time_t t, fw_time_t period)
 
     /* output */
     fw->last_tau = tau;
-    fw->last_theta = fw->in.theta_rad;
-    fw->last_theta_seen = fw->in.joint_seen;
     record(fw, t);
 }

@@ -36,6 +36,9 @@ static int drop(fw_t *fw, unsigned why)
 int fw_e2e_receive(fw_t *fw, const fw_frame_t *frame)
 {
     fw->e2e.received++;
+    if (frame->flags & FW_FRAME_ERROR) {
+        return drop(fw, FWG_DROP_ERROR_FRAME); /* its ID carries error classes, not a message */
+    }
     int m = (frame->flags & FW_FRAME_EXTENDED) ? -1 : find_message(frame->id);
     if (m < 0) {
         return drop(fw, FWG_DROP_UNKNOWN_ID);
@@ -44,6 +47,13 @@ int fw_e2e_receive(fw_t *fw, const fw_frame_t *frame)
     if (!spec->to_firmware) {
         fw->e2e.ignored++;
         return FW_RX_IGNORED;
+    }
+    /* acted on only in the format its message is defined in: a data frame, classic or FD */
+    if (frame->flags & FW_FRAME_REMOTE) {
+        return drop(fw, FWG_DROP_REMOTE_FRAME);
+    }
+    if (((frame->flags & FW_FRAME_FD) != 0u) != (spec->is_fd != 0u)) {
+        return drop(fw, FWG_DROP_WRONG_FORMAT);
     }
     if (frame->len != spec->length) {
         return drop(fw, FWG_DROP_WRONG_LENGTH);

@@ -58,7 +58,7 @@ int main(void)
     if (in < 0 || res < 0) {
         return fail(2);
     }
-    uint8_t hdr[8 + 10 * 8 + 8 + 4 + FW_MAX_CHANNELS * 32];
+    uint8_t hdr[8 + 13 * 8 + 8 + 4 + FW_MAX_CHANNELS * 32];
     if (sh_read(in, hdr, sizeof hdr) != 0 || u32(hdr) != 0x31565746u) { /* "FWV1" */
         return fail(3);
     }
@@ -70,12 +70,15 @@ int main(void)
     cfg.torque_limit_nm = (fw_real_t)f64(p + 16);
     cfg.theta_min_rad = f64(p + 24);
     cfg.theta_max_rad = f64(p + 32);
-    cfg.theta_f_rad = (fw_real_t)f64(p + 40);
-    cfg.max_input_age_s = f64(p + 48);
-    cfg.channel_fade_s = f64(p + 56);
-    cfg.channel_recover_s = f64(p + 64);
-    cfg.driver_ready_timeout_s = f64(p + 72);
-    p += 80;
+    cfg.theta_margin_rad = f64(p + 40);
+    cfg.max_hub_velocity_rad_s = f64(p + 48);
+    cfg.encoder_step_rad = f64(p + 56);
+    cfg.theta_f_rad = (fw_real_t)f64(p + 64);
+    cfg.max_input_age_s = f64(p + 72);
+    cfg.channel_fade_s = f64(p + 80);
+    cfg.channel_recover_s = f64(p + 88);
+    cfg.driver_ready_timeout_s = f64(p + 96);
+    p += 104;
     cfg.overrun_fault_count = u32(p);
     cfg.bus_fault_ticks = u32(p + 4);
     cfg.has_torque_limit = p[8];
