@@ -123,7 +123,8 @@ def bench_tick_c(n: int) -> dict:
     eng.record = False
     eng.boot()
     src, op = Codec(), Codec()
-    arm = can.Message(arbitration_id=0x200, data=op.encode("OperatorCommand", {"Request": 1, "Setpoint": 0.0})[1], is_extended_id=False)
+    fid, data = op.encode("OperatorCommand", {"Request": 1, "Setpoint": 0.0})
+    arm = can.Message(arbitration_id=fid, data=data, is_extended_id=False)
 
     def frames(k: int) -> list[can.Message]:  # what the rig would send for tick k (bench_tick's)
         th = 0.5 * k / n
