@@ -47,9 +47,22 @@ def cache_root() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "flexrig" / "firmware_c"
 
 
+def generator_inputs() -> list[Path]:
+    """The Python sources fw_gen.h is generated from (a new fault flag must rebuild the library)."""
+    import firmware_model.faults
+    import firmware_model.firmware
+    import firmware_model.states
+    import hal.codec
+    import hal.drivers.flexrig
+    import hal.firmware_io
+
+    mods = (firmware_model.faults, firmware_model.firmware, firmware_model.states, hal.codec, hal.drivers.flexrig, hal.firmware_io)
+    return [Path(m.__file__) for m in mods]
+
+
 def _key(cc: str, flags: tuple[str, ...]) -> str:
     h = hashlib.sha256()
-    for p in sorted(SRC.glob("*.[ch]")) + [DBC, Path(__file__).with_name("gen.py")]:
+    for p in sorted(SRC.glob("*.[ch]")) + [DBC, Path(__file__).with_name("gen.py")] + generator_inputs():
         h.update(p.name.encode() + b"\0" + p.read_bytes())
     h.update(" ".join(flags).encode())
     version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
