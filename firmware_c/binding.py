@@ -24,17 +24,27 @@ class Reason(C.Structure):
 WHY_NONE, WHY_NOT_FINITE, WHY_OUTSIDE_LIMITS, WHY_TOO_FAST, WHY_JUMP = range(5)
 
 
+class ZReason(C.Structure):
+    _fields_ = [("value", C.c_double), ("kind", C.c_uint8), ("channel", C.c_uint8)]
+
+
+ZWHY_NONE, ZWHY_MOVING, ZWHY_NO_SAMPLE, ZWHY_SPREAD, ZWHY_OFFSET, ZWHY_ARM_REFUSED, ZWHY_INTERRUPTED, ZWHY_NO_HUB = range(8)
+
+
 def structs(real):
     """The ABI structs for a real type (c_double on the host build, c_float on the target's)."""
 
     class ChannelCfg(C.Structure):
-        _fields_ = [("kf", real), ("range_f", C.c_double), ("scale", C.c_double), ("source", C.c_uint8), ("has_status", C.c_uint8)]
+        _fields_ = [("kf", real), ("range_f", C.c_double), ("scale", C.c_double), ("zero_max_offset_f", C.c_double),
+                    ("zero_max_spread_f", C.c_double), ("drift_warn_f", C.c_double), ("drift_limit_f", C.c_double),
+                    ("source", C.c_uint8), ("has_status", C.c_uint8)]
 
     class Config(C.Structure):
         _fields_ = [("kp_nm_per_rad", real), ("kv_nms_per_rad", real), ("torque_limit_nm", real), ("theta_f_rad", real),
                     ("theta_min_rad", C.c_double), ("theta_max_rad", C.c_double), ("theta_margin_rad", C.c_double),
                     ("max_hub_velocity_rad_s", C.c_double), ("encoder_step_rad", C.c_double), ("max_input_age_s", C.c_double), ("channel_fade_s", C.c_double),
-                    ("channel_recover_s", C.c_double), ("driver_ready_timeout_s", C.c_double), ("overrun_fault_count", C.c_uint32),
+                    ("channel_recover_s", C.c_double), ("driver_ready_timeout_s", C.c_double), ("zero_max_velocity_rad_s", C.c_double),
+                    ("zero_ticks", C.c_uint32), ("drift_ticks", C.c_uint32), ("overrun_fault_count", C.c_uint32),
                     ("bus_fault_ticks", C.c_uint32), ("has_torque_limit", C.c_uint8), ("accumulation", C.c_uint8),
                     ("n_channels", C.c_uint8), ("channels", ChannelCfg * MAX_CHANNELS)]
 
@@ -47,11 +57,13 @@ def structs(real):
     class View(C.Structure):
         _fields_ = [("kp_nm_per_rad", real), ("kv_nms_per_rad", real), ("kf", real * MAX_CHANNELS), ("theta_f_rad", real),
                     ("integrals", real * MAX_CHANNELS), ("v_ctrl", real), ("dt_margin", real), ("tau_nm", real), ("theta_rad", C.c_double),
-                    ("fault_reason", Reason), ("refusal_reason", Reason),
+                    ("fault_reason", Reason), ("refusal_reason", Reason), ("zero_offsets", C.c_double * MAX_CHANNELS),
+                    ("running_since", C.c_double), ("refusal_zreason", ZReason), ("refusal_theta", C.c_double),
                     ("overruns", C.c_uint32), ("requests", C.c_uint32), ("faults", C.c_uint16), ("channel_flags", C.c_uint16),
                     ("refusal_flags", C.c_uint16), ("state", C.c_uint8), ("last_result", C.c_uint8), ("active_channels", C.c_uint8),
                     ("refusal", C.c_uint8), ("op_counter_echo", C.c_uint8), ("theta_seen", C.c_uint8), ("ch_active", C.c_uint8),
-                    ("out_ok", C.c_uint8), ("joint_seen", C.c_uint8), ("driver_status", C.c_uint8)]
+                    ("out_ok", C.c_uint8), ("zero_state", C.c_uint8), ("has_running_since", C.c_uint8), ("refusal_theta_seen", C.c_uint8), ("joint_seen", C.c_uint8),
+                    ("driver_status", C.c_uint8)]
 
     return ChannelCfg, Config, Record, View
 
@@ -120,6 +132,8 @@ def make_config(fw_config, sources, bus_fault_ticks: int = 3, cls=Config):
     c.max_input_age_s, c.channel_fade_s = fw_config.max_input_age_s, fw_config.channel_fade_s
     c.channel_recover_s, c.driver_ready_timeout_s = fw_config.channel_recover_s, fw_config.driver_ready_timeout_s
     c.overrun_fault_count, c.bus_fault_ticks = fw_config.overrun_fault_count, bus_fault_ticks
+    c.zero_max_velocity_rad_s, c.zero_ticks = fw_config.zero_max_velocity_rad_s, fw_config.zero_ticks
+    c.drift_ticks = max(1, int(round(fw_config.drift_window_s * fw_config.rate_hz)))  # (Firmware.__init__'s)
     c.accumulation = ACCUMULATIONS[fw_config.accumulation]
     c.n_channels = len(chans)
     for i, (ch, src) in enumerate(zip(chans, sources)):
@@ -128,5 +142,7 @@ def make_config(fw_config, sources, bus_fault_ticks: int = 3, cls=Config):
             raise ValueError(f"channel {i}: the C firmware reads no {src.message}.{src.signal}")
         c.channels[i].kf, c.channels[i].range_f, c.channels[i].scale = ch.kf, ch.range_f, src.scale
         c.channels[i].source = SOURCES[key]
+        c.channels[i].zero_max_offset_f, c.channels[i].zero_max_spread_f = ch.zero_max_offset_f, ch.zero_max_spread_f
+        c.channels[i].drift_warn_f, c.channels[i].drift_limit_f = ch.drift_warn_f, ch.drift_limit_f
         c.channels[i].has_status = src.status_signal is not None
     return c

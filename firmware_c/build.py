@@ -18,7 +18,7 @@ from dbc import DBC_DIR
 
 SRC = Path(__file__).resolve().parent / "src"
 DBC = DBC_DIR / "flexrig.dbc"
-SOURCES = ("fw.c", "fw_bus.c", "fw_ctrl.c", "fw_e2e.c", "fw_law.c")
+SOURCES = ("fw.c", "fw_bus.c", "fw_ctrl.c", "fw_e2e.c", "fw_law.c", "fw_zero.c")
 GENERATED_SOURCES = ("fw_gen.c", "flexrig.c")
 # -ffp-contract=off: no fused multiply-add (the model's double arithmetic rounds every product);
 # no -ffast-math ever.  -fno-tree-loop-distribute-patterns: no loop turned into a memset/memcpy

@@ -11,8 +11,11 @@ import time
 
 import can
 
-from firmware_model import Channel, Command, CommandResult, Fault, FirmwareConfig, Gains, State, Status
+from dataclasses import replace
+
+from firmware_model import Command, CommandResult, Fault, FirmwareConfig, Gains, State, Status
 from firmware_model.faults import describe
+from firmware_model.zeroing import ZeroState
 from firmware_model.telemetry import TickRecord
 from hal.bus import Port
 from hal.codec import Drop
@@ -154,8 +157,17 @@ class CFirmware:
     @property
     def gains(self) -> Gains:
         v = self.view()
-        chans = tuple(Channel(c.kind, c.location_m, float(v.kf[i]), c.range_f) for i, c in enumerate(self._channels))
+        chans = tuple(replace(c, kf=float(v.kf[i])) for i, c in enumerate(self._channels))
         return Gains(v.kp_nm_per_rad, v.kv_nms_per_rad, chans)
+
+    @property
+    def running_since(self) -> float | None:
+        v = self.view()
+        return v.running_since if v.has_running_since else None
+
+    @property
+    def zeroing(self) -> "CZeroing":
+        return CZeroing(self)
 
     # ---- the model's words for the C's codes (firmware_model/firmware.py says them the same way)
     def _reason(self, r: B.Reason) -> str:
@@ -170,6 +182,27 @@ class CFirmware:
         if r.kind == B.WHY_JUMP:
             return (f"hub angle jumped {r.a:+.6g} rad in {r.b:.6g} s (at most {r.c:.6g} rad at "
                     f"max_hub_velocity_rad_s {lim.max_hub_velocity_rad_s} rad/s)")
+        return ""
+
+    def _zreason(self, r: B.ZReason) -> str:
+        """zeroing.py's words for a refused tare."""
+        ch = self._channels
+        k, i, x = r.kind, r.channel, r.value
+        if k == B.ZWHY_MOVING:
+            return f"the hub moved at {x:.4g} rad/s during zeroing (still below zero_max_velocity_rad_s {self.config.zero_max_velocity_rad_s} rad/s)"
+        if k == B.ZWHY_NO_SAMPLE:
+            return f"channel {i} ({ch[i].kind}) had no usable sample during zeroing"
+        if k == B.ZWHY_SPREAD:
+            return (f"channel {i} ({ch[i].kind}) spread {x:.4g} over the zeroing window exceeds zero_max_spread_f {ch[i].zero_max_spread_f:g} "
+                    f"(the arm is not still, or the sensor is noisy)")
+        if k == B.ZWHY_OFFSET:
+            return f"channel {i} ({ch[i].kind}) offset {x:.4g} exceeds zero_max_offset_f {ch[i].zero_max_offset_f:g} (a broken or unbalanced sensor)"
+        if k == B.ZWHY_ARM_REFUSED:
+            return "arming was refused"
+        if k == B.ZWHY_INTERRUPTED:
+            return f"zeroing was interrupted by {State(i).name}"
+        if k == B.ZWHY_NO_HUB:
+            return "no usable hub sample during zeroing"
         return ""
 
     @property
@@ -189,9 +222,11 @@ class CFirmware:
                              for f, d in zip((f for f in Fault if f and f in flags), describe(flags)))
         if v.refusal == 3:
             return f"the driver did not become ready within driver_ready_timeout_s = {self.config.driver_ready_timeout_s} s"
+        if v.refusal == 5:
+            return self._zreason(v.refusal_zreason)
         if v.refusal == 4:
             lim = self.config.limits
-            th = v.theta_rad if v.theta_seen else math.nan
+            th = v.refusal_theta if v.refusal_theta_seen else math.nan
             return f"the hub is at {th:.4f} rad, outside the joint limits [{lim.theta_min_rad}, {lim.theta_max_rad}] rad"
         return ""
 
@@ -201,7 +236,7 @@ class CFirmware:
         nan = math.nan
         return Status(State(v.state), Fault(v.faults | v.channel_flags), CommandResult(v.last_result),
                       v.theta_rad if v.theta_seen else nan, v.tau_nm, tuple(v.integrals[:n]), v.v_ctrl if v.out_ok else nan,
-                      v.dt_margin if v.out_ok else nan, v.overruns, v.active_channels)
+                      v.dt_margin if v.out_ok else nan, v.overruns, v.active_channels, ZeroState(v.zero_state), tuple(v.zero_offsets[:n]))
 
     @property
     def last_record(self) -> TickRecord | None:
@@ -215,6 +250,16 @@ class CFirmware:
         has = r.has_out
         return TickRecord(r.t_s, r.state, r.faults, theta, thetadot, f, tuple(r.integrals[:n]), r.tau_raw_nm if has else 0.0, r.tau_nm,
                           r.v_ctrl if has == 1 else nan, r.dt_margin if has == 1 else nan, r.setpoint_rad)
+
+
+class CZeroing:
+    """firmware_model.zeroing.Zeroing's face (what the summaries read): state, offsets, reason."""
+
+    def __init__(self, fw: CFirmware):
+        v = fw.view()
+        n = len(fw._channels)
+        self.state = ZeroState(v.zero_state)
+        self.offsets = tuple(float(o) for o in v.zero_offsets[:n])
 
 
 class _CJointPort:

@@ -176,12 +176,15 @@ def write_vectors(vec: Vector, path: Path) -> None:
 
     cfg = make_config(firmware_config(vec.rig), vec.rig.channel_sources())
     out = bytearray(b"FWV1" + struct.pack("<I", len(vec.ticks)))
-    out += struct.pack("<13d", cfg.kp_nm_per_rad, cfg.kv_nms_per_rad, cfg.torque_limit_nm, cfg.theta_min_rad, cfg.theta_max_rad,
+    out += struct.pack("<14d", cfg.kp_nm_per_rad, cfg.kv_nms_per_rad, cfg.torque_limit_nm, cfg.theta_min_rad, cfg.theta_max_rad,
                        cfg.theta_margin_rad, cfg.max_hub_velocity_rad_s, cfg.encoder_step_rad,
-                       cfg.theta_f_rad, cfg.max_input_age_s, cfg.channel_fade_s, cfg.channel_recover_s, cfg.driver_ready_timeout_s)
-    out += struct.pack("<IIBBBx", cfg.overrun_fault_count, cfg.bus_fault_ticks, cfg.has_torque_limit, cfg.accumulation, cfg.n_channels)
+                       cfg.theta_f_rad, cfg.max_input_age_s, cfg.channel_fade_s, cfg.channel_recover_s, cfg.driver_ready_timeout_s,
+                       cfg.zero_max_velocity_rad_s)
+    out += struct.pack("<IIIIBBBx", cfg.zero_ticks, cfg.drift_ticks, cfg.overrun_fault_count, cfg.bus_fault_ticks, cfg.has_torque_limit,
+                       cfg.accumulation, cfg.n_channels)
     for c in cfg.channels:
-        out += struct.pack("<3dBB6x", c.kf, c.range_f, c.scale, c.source, c.has_status)
+        out += struct.pack("<7dBB6x", c.kf, c.range_f, c.scale, c.zero_max_offset_f, c.zero_max_spread_f, c.drift_warn_f, c.drift_limit_f,
+                           c.source, c.has_status)
     for tk in vec.ticks:
         rx = tk.rx[:64]
         out += struct.pack("<ddBxxxI", tk.t, tk.period, int(tk.torque_sent), len(rx))

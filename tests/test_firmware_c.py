@@ -56,7 +56,7 @@ def recorded(name: str, rig, duration_s: float, injections: tuple = ()) -> Vecto
 def test_paper_case_byte_identical(case):
     kp, kv, kf = CASES[case]
     vec = recorded(case, sim_rig("--kp", str(kp), "--kv", str(kv), "--kf", str(kf)), 10.0)
-    assert len(vec.ticks) == 10_000 and vec.records[-1].state == 3  # the whole run, ending RUNNING
+    assert len(vec.ticks) >= 10_000 and vec.records[-1].state == 3  # the tare, then the whole run, ending RUNNING
     assert_back_to_back(vec)
 
 
@@ -147,11 +147,12 @@ def test_fuzzed_stream_byte_identical(seed, rate):
     assert any(r.faults for r in records)
 
 
-def _lying_encoder(vec: Vector, k0: int, ticks: int, change) -> Vector:
-    """The recorded stream with the hub driver's samples from tick k0 on changed by change(values),
-    each re-sealed with its own AliveCounter (a driver that lies, not a corrupted frame)."""
+def _lying_encoder(vec: Vector, k0: int, ticks: int, change, message: str = "MotorFeedback") -> Vector:
+    """The recorded stream with a device's samples (the hub driver's by default) from tick k0 on
+    changed by change(values, tick), each re-sealed with its own AliveCounter (a device that lies,
+    not a corrupted frame)."""
     codec = Codec()
-    spec = codec.spec("MotorFeedback")
+    spec = codec.spec(message)
     out = []
     for k, tk in enumerate(vec.ticks):
         rx = list(tk.rx)
@@ -159,9 +160,9 @@ def _lying_encoder(vec: Vector, k0: int, ticks: int, change) -> Vector:
             for j, f in enumerate(rx):
                 if f[0] == spec.frame_id:
                     v = spec.message.decode(f[1], decode_choices=False)
-                    codec.set_counter("MotorFeedback", int(v.pop("AliveCounter")))
+                    codec.set_counter(message, int(v.pop("AliveCounter")))
                     v.pop("CRC")
-                    rx[j] = operator_frames(codec, "MotorFeedback", change(v))
+                    rx[j] = operator_frames(codec, message, change(v) if change.__code__.co_argcount == 1 else change(v, k))
         out.append(Tick(tk.t, tk.period, rx, [], True))
     return Vector(vec.name + "-lying", vec.rig, out)
 
@@ -193,6 +194,71 @@ def test_arming_outside_the_joint_limits_is_refused_alike():
     assert model_said == c_said
 
 
+def _alike(vec: Vector) -> list:
+    """Model and C on the stream: frames, records and words the same; returns the model's words."""
+    model_said, c_said = [], []
+    expected, records = replay_model(vec, model_said)
+    assert_back_to_back(vec, expected, records)
+    replay_c(vec, said=c_said)
+    assert model_said == c_said
+    return model_said, records
+
+
+@pytest.mark.parametrize("what,refusal", [("offset", "exceeds zero_max_offset_f"), ("spread", "exceeds zero_max_spread_f"),
+                                          ("moving", "the hub moved at")])
+def test_refused_tare_byte_identical(what, refusal):
+    """A sensor offset beyond a working sensor's, a noisy (or moving) arm, a moving hub during the
+    tare window: the arm is refused with the tare's reason, in the same ticks and words."""
+    vec = recorded("kf500", sim_rig(), 2.0)
+    if what == "moving":
+        vec = _lying_encoder(vec, 50, 20, lambda v: dict(v, HubVelocity=0.2))
+    else:
+        change = (lambda v: dict(v, Strain0=v["Strain0"] + 2500.0)) if what == "offset" else \
+            (lambda v, k: dict(v, Strain0=v["Strain0"] + (100.0 if k % 2 else -100.0)))
+        vec = _lying_encoder(vec, 0, 200, change, "StrainSample")
+    said, records = _alike(vec)
+    assert records[-1].state == 1 and refusal in said[-1][1]
+
+
+def test_drift_and_a_zero_request_byte_identical():
+    """RUNNING with the hub still, the strain's zero creeps beyond drift_limit_f: CHANNEL_DRIFT,
+    the channel out of service; then a disarm, a ZERO request in IDLE, and a new arm."""
+    vec = recorded("kf500", sim_rig(), 2.0)
+    held = []
+    vec = _lying_encoder(vec, 400, 2000, lambda v: dict(v, EncoderAngle=(held or held.append(v["EncoderAngle"]) or held)[0],
+                                                        HubVelocity=0.0))  # the hub stops where it is (and stays)
+    vec = _lying_encoder(vec, 400, 2000, lambda v: dict(v, Strain0=v["Strain0"] + 60.0), "StrainSample")
+    op = Codec()
+    op.set_counter("OperatorCommand", 1)  # the run's ARM at t = 0 was counter 0
+    vec.ticks[1900].rx.append(operator_frames(op, "OperatorCommand", {"Request": 2, "Setpoint": 0.0}))  # disarm
+    vec.ticks[1910].rx.append(operator_frames(op, "OperatorCommand", {"Request": 5, "Setpoint": 0.0}))  # zero
+    vec.ticks[2150].rx.append(operator_frames(op, "OperatorCommand", {"Request": 1, "Setpoint": 0.0}))  # arm
+    said, records = _alike(vec)
+    assert any(r.faults & 0x400 for r in records[:1900])  # CHANNEL_DRIFT while RUNNING
+    assert records[-1].state in (2, 3) and not records[-1].faults & 0x400  # re-zeroed and armed again
+
+
+def test_square_root_is_pythons():
+    """The tare's spread: the C's integer square root is correctly rounded (math.sqrt's value) on
+    random doubles of every magnitude, subnormals, exact squares and their neighbours."""
+    import ctypes
+    import math
+    import struct
+
+    from firmware_c.engine import library
+
+    lib = library()
+    lib.fw_sqrt_wide.restype = ctypes.c_double
+    lib.fw_sqrt_wide.argtypes = [ctypes.c_double]
+    rng = random.Random(5)
+    xs = [struct.unpack("<d", struct.pack("<Q", rng.getrandbits(63)))[0] for _ in range(20000)]
+    xs += [rng.random() * 10 ** rng.randint(-12, 12) for _ in range(20000)]
+    xs += [float(k * k) for k in range(1, 2000)] + [math.nextafter(float(k * k), 0) for k in range(1, 2000)] + [5e-324, 2.2e-308, 1.7e308]
+    xs = [x for x in xs if math.isfinite(x)]
+    bad = [(x, lib.fw_sqrt_wide(x), math.sqrt(x)) for x in xs if lib.fw_sqrt_wide(x) != math.sqrt(x)]
+    assert not bad, bad[:3]
+
+
 def test_fuzzed_two_channel_stream_byte_identical():
     """Two channels (strain + tip acceleration), fuzzed: GainConfigKf staging, the second source."""
     rig = sim_rig("--feedback", "strain:0:500", "--feedback", "acceleration:1.0:2", "--duration", "1.0")
@@ -222,6 +288,7 @@ def test_hypothesis_cases_byte_identical(kp, kv, kf, theta_f, noise, adc, accumu
     vec = record_embedded("hyp", rig, 0.5)
     assert_back_to_back(vec)  # the live run
     op = Codec()
+    op.set_counter("OperatorCommand", 1)  # the run's ARM at t = 0 was counter 0
     for k, (name, values) in sorted(requests, key=lambda r: r[0]):
         vec.ticks[k].rx.append(operator_frames(op, name, values))  # an operator's requests, mid-run
     expected, records = replay_model(vec)
@@ -260,7 +327,7 @@ def test_sim_engine_c_gives_the_model_run_bytes_and_all(tmp_path):
     assert {k: v for k, v in py.items() if k not in drop} == {k: v for k, v in c.items() if k not in drop}
     assert (outs["auto"] / "can.log").read_bytes() == (outs["c"] / "can.log").read_bytes()
     rows = [[r[:-3] for r in csv.reader(open(outs[e] / "telemetry.csv"))] for e in ("auto", "c")]
-    assert rows[0] == rows[1] and len(rows[0]) == 1501
+    assert rows[0] == rows[1] and len(rows[0]) > 1501  # the tare window, then 1.5 s
 
 
 def test_firmware_process_engine_c_regulates_and_answers_the_operator(remote_bus, tmp_path):

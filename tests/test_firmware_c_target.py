@@ -27,7 +27,9 @@ from tests.test_firmware_c import fuzz, sim_rig  # noqa: E402
 # signal -> which bound applies (the rest of every frame must be equal)
 BOUNDED = {("TorqueCommand", "TorqueCmd"): "tau", ("FwStatus", "HubAngleFw"): "theta", ("FwTelemetry", "TorqueFw"): "tau",
            ("FwTelemetry", "LyapunovCtrl"): "v_ctrl", ("FwTelemetry", "DtMargin"): "dt_margin",
-           ("FwAccum", "Accum0"): 0, ("FwAccum", "Accum1"): 1, ("FwAccum", "Accum2"): 2}
+           ("FwAccum", "Accum0"): 0, ("FwAccum", "Accum1"): 1, ("FwAccum", "Accum2"): 2,
+           # the tare's offsets are double on both builds, rounded to float once to be encoded
+           ("FwZero", "ZeroOffset0"): "offset", ("FwZero", "ZeroOffset1"): "offset", ("FwZero", "ZeroOffset2"): "offset"}
 CODEC = Codec()
 
 
@@ -80,9 +82,13 @@ def check_against_host(image, vec) -> dict:
                     if sig != "CRC":
                         assert tv[sig] == hraw, f"{vec.name} tick {k}: {spec.name}.{sig} is {tv[sig]} on the target, {hraw} on the host"
                     continue
-                bnd = b[k]["I"][which] if isinstance(which, int) and which < len(kf) else 0.0 if isinstance(which, int) else b[k][which]
-                x = host_value(h, which)
                 q = CODEC.resolution(spec.name, sig)
+                if which == "offset":
+                    x = hraw * q
+                    bnd = 2 * bounds.U * abs(x)
+                else:
+                    bnd = b[k]["I"][which] if isinstance(which, int) and which < len(kf) else 0.0 if isinstance(which, int) else b[k][which]
+                    x = host_value(h, which)
                 allowed = bounds.lsb_bound(x, bnd, q) if (spec.name, sig) != ("FwTelemetry", "LyapunovCtrl") or x else 0
                 d = abs(tv[sig] - hraw)
                 assert d <= allowed, f"{vec.name} tick {k}: {spec.name}.{sig} differs by {d} LSB, bound {allowed} LSB"
@@ -119,6 +125,7 @@ def test_fault_kind_on_the_target(image, kind):
 def test_fuzzed_stream_and_requests_on_the_target(image):
     vec = fuzz(record_embedded("kf500", sim_rig("--duration", "2"), 2.0), 3, 0.3)
     op = Codec()
+    op.set_counter("OperatorCommand", 1)  # the run's ARM at t = 0 was counter 0
     for k, (name, values) in enumerate([("OperatorCommand", {"Request": 4, "Setpoint": 3.2}), ("OperatorCommand", {"Request": 4, "Setpoint": -3.2001}),
                                         ("OperatorCommand", {"Request": 2, "Setpoint": 0}), ("GainConfig", {"Kp": 20, "Kv": 4, "Kf0": 300}),
                                         ("OperatorCommand", {"Request": 1, "Setpoint": 0})]):

@@ -19,6 +19,9 @@ static void copy_config(fw_config_t *dst, const fw_config_t *src)
     dst->channel_fade_s = src->channel_fade_s;
     dst->channel_recover_s = src->channel_recover_s;
     dst->driver_ready_timeout_s = src->driver_ready_timeout_s;
+    dst->zero_max_velocity_rad_s = src->zero_max_velocity_rad_s;
+    dst->zero_ticks = src->zero_ticks;
+    dst->drift_ticks = src->drift_ticks < 1u ? 1u : src->drift_ticks;
     dst->overrun_fault_count = src->overrun_fault_count;
     dst->bus_fault_ticks = src->bus_fault_ticks;
     dst->has_torque_limit = src->has_torque_limit;
@@ -30,6 +33,10 @@ static void copy_config(fw_config_t *dst, const fw_config_t *src)
         dst->channels[i].scale = src->channels[i].scale;
         dst->channels[i].source = src->channels[i].source;
         dst->channels[i].has_status = src->channels[i].has_status;
+        dst->channels[i].zero_max_offset_f = src->channels[i].zero_max_offset_f;
+        dst->channels[i].zero_max_spread_f = src->channels[i].zero_max_spread_f;
+        dst->channels[i].drift_warn_f = src->channels[i].drift_warn_f;
+        dst->channels[i].drift_limit_f = src->channels[i].drift_limit_f;
     }
 }
 
@@ -79,6 +86,17 @@ void fw_view(const fw_t *fw, fw_view_t *v)
         dst[i]->kind = src[i]->kind;
     }
     v->out_ok = out_ok;
+    v->zero_state = fw->zero.state;
+    v->has_running_since = fw->has_running_since;
+    v->running_since = fw->running_since;
+    for (unsigned i = 0u; i < FW_MAX_CHANNELS; i++) {
+        v->zero_offsets[i] = fw->zero.offsets[i];
+    }
+    v->refusal_zreason.kind = fw->refusal_zreason.kind;
+    v->refusal_zreason.channel = fw->refusal_zreason.channel;
+    v->refusal_zreason.value = fw->refusal_zreason.value;
+    v->refusal_theta = fw->refusal_theta;
+    v->refusal_theta_seen = fw->refusal_theta_seen;
     v->joint_seen = fw->joint_port.seen;
     v->driver_status = fw->joint_msg.driver_status;
     v->overruns = fw->overruns;

@@ -23,6 +23,10 @@ typedef struct {
     fw_real_t kf;      /* N m / (rad unit(f)^2) */
     fw_wide_t range_f; /* |f| beyond this is out of range (may be +inf: none) */
     fw_wide_t scale;   /* f = signal value * scale (SI units of f) */
+    fw_wide_t zero_max_offset_f; /* tare refused beyond this offset (f units) */
+    fw_wide_t zero_max_spread_f; /* tare refused beyond this standard deviation */
+    fw_wide_t drift_warn_f;      /* RUNNING and still: a settled mean beyond this is CHANNEL_DRIFT */
+    fw_wide_t drift_limit_f;     /* beyond this the channel leaves service until the next tare */
     uint8_t source;    /* FW_SRC_* */
     uint8_t has_status;/* the device's status signal must read OK */
 } fw_channel_cfg_t;
@@ -42,6 +46,9 @@ typedef struct {
     fw_time_t channel_fade_s;
     fw_time_t channel_recover_s;
     fw_time_t driver_ready_timeout_s;
+    fw_wide_t zero_max_velocity_rad_s; /* the hub counts as still below this (tare, drift watch) */
+    uint32_t zero_ticks;  /* samples in the tare window (0: no zeroing); FirmwareConfig.zero_ticks */
+    uint32_t drift_ticks; /* samples in a drift block: max(1, round(drift_window_s rate_hz)) */
     uint32_t overrun_fault_count;
     uint32_t bus_fault_ticks; /* hal.firmware_io.FirmwareBus.bus_fault_ticks */
     uint8_t has_torque_limit;
@@ -49,6 +56,26 @@ typedef struct {
     uint8_t n_channels;
     fw_channel_cfg_t channels[FW_MAX_CHANNELS];
 } fw_config_t;
+
+/* Why a tare was refused (zeroing.py's reason, as a code and its numbers). */
+enum { FW_ZWHY_NONE = 0, FW_ZWHY_MOVING = 1, FW_ZWHY_NO_SAMPLE = 2, FW_ZWHY_SPREAD = 3, FW_ZWHY_OFFSET = 4,
+       FW_ZWHY_ARM_REFUSED = 5, FW_ZWHY_INTERRUPTED = 6, FW_ZWHY_NO_HUB = 7 };
+typedef struct {
+    fw_wide_t value; /* MOVING: velocity; SPREAD: spread; OFFSET: mean */
+    uint8_t kind;    /* FW_ZWHY_* */
+    uint8_t channel; /* NO_SAMPLE, SPREAD, OFFSET: the channel; INTERRUPTED: the state */
+} fw_zreason_t;
+
+/* firmware_model.zeroing.Zeroing */
+typedef struct {
+    fw_wide_t offsets[FW_MAX_CHANNELS]; /* removed from each channel's samples since the last tare */
+    fw_wide_t sum[FW_MAX_CHANNELS], sq[FW_MAX_CHANNELS], drift_sum[FW_MAX_CHANNELS];
+    uint32_t count, drift_count;
+    fw_zreason_t reason;
+    uint8_t state; /* FWG_ZERO_* */
+    uint8_t drift[FW_MAX_CHANNELS]; /* FWG_DRIFT_* */
+    bool shift;    /* any offset is not 0 */
+} fw_zeroing_t;
 
 /* firmware_model.law.LawState */
 typedef struct {
@@ -106,7 +133,8 @@ typedef struct {
 } fw_e2e_stats_t;
 
 /* Why the last arm request was refused (firmware_model's Firmware.refusal, as a code). */
-enum { FW_REFUSAL_NONE = 0, FW_REFUSAL_NO_TORQUE_LIMIT = 1, FW_REFUSAL_INPUTS = 2, FW_REFUSAL_DRIVER_TIMEOUT = 3, FW_REFUSAL_OUTSIDE_LIMITS = 4 };
+enum { FW_REFUSAL_NONE = 0, FW_REFUSAL_NO_TORQUE_LIMIT = 1, FW_REFUSAL_INPUTS = 2, FW_REFUSAL_DRIVER_TIMEOUT = 3, FW_REFUSAL_OUTSIDE_LIMITS = 4,
+       FW_REFUSAL_ZEROING = 5 };
 
 /* Why ENCODER_INVALID was raised (firmware_model's cause_reasons, as a code and its numbers;
  * the host binding words it as the model does). */
@@ -167,6 +195,12 @@ typedef struct {
     fw_real_t last_tau;
     bool has_armed_at;
     fw_time_t armed_at;
+    bool has_running_since; /* the first RUNNING tick since the last arm */
+    fw_time_t running_since;
+    fw_zeroing_t zero;
+    fw_zreason_t refusal_zreason; /* a refusal by the tare: its words */
+    fw_wide_t refusal_theta;      /* the hub angle a refusal outside the joint limits names */
+    bool refusal_theta_seen;
     uint32_t overruns;
     uint8_t refusal; /* FW_REFUSAL_* */
     uint16_t refusal_flags;
@@ -230,6 +264,10 @@ typedef struct {
     fw_wide_t theta_rad; /* the last plausible hub angle, valid when theta_seen */
     fw_reason_t fault_reason;
     fw_reason_t refusal_reason;
+    fw_wide_t zero_offsets[FW_MAX_CHANNELS];
+    fw_time_t running_since;
+    fw_zreason_t refusal_zreason;
+    fw_wide_t refusal_theta;
     uint32_t overruns;
     uint32_t requests;
     uint16_t faults;        /* latched */
@@ -243,6 +281,9 @@ typedef struct {
     uint8_t theta_seen;
     uint8_t ch_active; /* bit i: channel i in service */
     uint8_t out_ok;    /* the law ran and was valid on the last tick (else v_ctrl, dt_margin are NaN) */
+    uint8_t zero_state;
+    uint8_t has_running_since;
+    uint8_t refusal_theta_seen;
     uint8_t joint_seen;
     uint8_t driver_status;
 } fw_view_t;

@@ -53,6 +53,7 @@ static void operator_command(fw_t *fw, const uint8_t *data, uint8_t len)
     case FWG_REQUEST_DISARM: fw_req_disarm(fw); break;
     case FWG_REQUEST_RESET: fw_req_reset(fw); break; /* the flexrig driver has no errors to clear */
     case FWG_REQUEST_SETPOINT: fw_req_setpoint(fw, setpoint, wide); break;
+    case FWG_REQUEST_ZERO: fw_req_zero(fw); break;
     case FWG_REQUEST_NONE: break; /* a no-op: an echo ping */
     default: fw_req_invalid(fw); break; /* a code the DBC does not define: rejected */
     }
@@ -139,9 +140,9 @@ static void channel_input(fw_t *fw, fw_time_t t, unsigned i)
         ok = fw->accel_msg.accel_status == FWG_ACCEL_STATUS_OK;
     }
     fw->in.f_seen[i] = port->seen;
-    fw->in.f[i] = port->seen ? v * (fw_real_t)c->scale : FW_REAL(0.0);
-    /* the double f decides only against a finite range_f: with none, every finite f is in range */
-    fw->in.f_wide[i] = port->seen && c->range_f <= 1.7976931348623157e308 ? w * c->scale : 0.0;
+    (void)v; /* f is the model's double value (it decides the range, the tare and the drift), the law's f its rounding */
+    fw->in.f_wide[i] = port->seen ? w * c->scale : 0.0;
+    fw->in.f[i] = (fw_real_t)fw->in.f_wide[i];
     fw->in.f_age_s[i] = port->seen ? t - port->seen_t : 0.0;
     fw->in.f_valid[i] = !c->has_status || !port->seen || ok; /* no sample yet reads as status 0 */
 }
@@ -245,6 +246,14 @@ static void status_frame(fw_t *fw, unsigned which, fw_frame_t *fr)
         m.lyapunov_ctrl = (uint16_t)ENCODE_MARKED(FW_TELEMETRY, LYAPUNOV_CTRL, out_ok, fw->out.v_ctrl);
         m.dt_margin = (int16_t)ENCODE_MARKED(FW_TELEMETRY, DT_MARGIN, out_ok, fw->out.dt_margin);
         flexrig_fw_telemetry_pack(fr->data, &m, sizeof fr->data);
+    } else if (which == FWG_STATUS_FW_ZERO) {
+        unsigned n = fw->cfg.n_channels; /* a channel not fitted: not available */
+        const fw_wide_t *o = fw->zero.offsets;
+        struct flexrig_fw_zero_t m = {0u, counter, fw->zero.state, 0, 0, 0};
+        m.zero_offset0 = (int16_t)ENCODE_MARKED(FW_ZERO, ZERO_OFFSET0, n > 0u, (fw_real_t)o[0]);
+        m.zero_offset1 = (int16_t)ENCODE_MARKED(FW_ZERO, ZERO_OFFSET1, n > 1u, (fw_real_t)o[1]);
+        m.zero_offset2 = (int16_t)ENCODE_MARKED(FW_ZERO, ZERO_OFFSET2, n > 2u, (fw_real_t)o[2]);
+        flexrig_fw_zero_pack(fr->data, &m, sizeof fr->data);
     } else {
         unsigned n = fw->cfg.n_channels; /* a channel not fitted: not available */
         const fw_real_t *I = fw->law.integrals;

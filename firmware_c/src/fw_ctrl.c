@@ -1,5 +1,6 @@
 #include "fw_ctrl.h"
 #include "fw_law.h"
+#include "fw_zero.h"
 
 #define FW_TIME_EPS 1e-12 /* the model's tolerance on window ends (firmware.py) */
 
@@ -36,6 +37,14 @@ void fw_ctrl_init(fw_t *fw)
     fw->last_tau = FW_REAL(0.0);
     fw->has_armed_at = false;
     fw->armed_at = 0.0;
+    fw->has_running_since = false;
+    fw->running_since = 0.0;
+    fw_zero_init(&fw->zero);
+    fw->refusal_zreason.kind = FW_ZWHY_NONE;
+    fw->refusal_zreason.channel = 0u;
+    fw->refusal_zreason.value = 0.0;
+    fw->refusal_theta = 0.0;
+    fw->refusal_theta_seen = false;
     fw->overruns = 0u;
     fw->refusal = FW_REFUSAL_NONE;
     fw->refusal_flags = 0u;
@@ -85,10 +94,11 @@ void fw_ctrl_boot(fw_t *fw)
     }
 }
 
-/* what in a tick's inputs forbids arming: a latching cause or a channel problem */
+/* what in a tick's inputs forbids arming: a latching cause or a channel problem (drift excepted:
+ * arming zeroes again) */
 static uint16_t unready(const fw_t *fw, uint16_t causes)
 {
-    return (uint16_t)((causes & FWG_LATCHING) | (fw->channel_flags & (uint16_t)~FWG_FAULT_DEGRADED));
+    return (uint16_t)((causes & FWG_LATCHING) | (fw->channel_flags & (uint16_t)~(FWG_FAULT_DEGRADED | FWG_FAULT_CHANNEL_DRIFT)));
 }
 
 static uint8_t refuse(fw_t *fw, uint8_t why, uint16_t flags)
@@ -96,6 +106,8 @@ static uint8_t refuse(fw_t *fw, uint8_t why, uint16_t flags)
     fw->refusal = why;
     fw->refusal_flags = flags;
     copy_reason(&fw->refusal_reason, &fw->enc_reason); /* the words of a refusal are those of its tick */
+    fw->refusal_theta = fw->last_theta_wide;
+    fw->refusal_theta_seen = fw->last_theta_seen;
     return answer(fw, FWG_RESULT_REJECTED_NOT_READY);
 }
 
@@ -124,8 +136,19 @@ uint8_t fw_req_arm(fw_t *fw)
     }
     fw->refusal = FW_REFUSAL_NONE;
     fw->refusal_flags = 0u;
-    fw->has_armed_at = false;
-    return event(fw, FWG_EVENT_ARM);
+    fw->has_armed_at = fw->has_running_since = false;
+    uint8_t result = event(fw, FWG_EVENT_ARM);
+    fw_zero_start(&fw->zero, &fw->cfg); /* the tare of this arm; RUNNING once it completes */
+    return result;
+}
+
+uint8_t fw_req_zero(fw_t *fw)
+{
+    if (fw->state != FWG_STATE_IDLE) { /* offsets never change while RUNNING */
+        return answer(fw, FWG_RESULT_REJECTED_STATE);
+    }
+    fw_zero_start(&fw->zero, &fw->cfg);
+    return answer(fw, FWG_RESULT_ACCEPTED);
 }
 
 uint8_t fw_req_disarm(fw_t *fw)
@@ -377,13 +400,33 @@ void fw_note_overruns(fw_t *fw, uint32_t consecutive)
     }
 }
 
-/* ARMED -> RUNNING on good inputs with the driver ready; -> IDLE (refused, nothing latched) on a
- * bad input or a driver not ready in time. */
-static void verify_arming(fw_t *fw, fw_time_t t, uint16_t causes)
+/* This tick's sample into the tare window (an unusable hub sample refuses the tare). */
+static void zero_sample(fw_t *fw, uint16_t causes, const uint16_t *problems)
+{
+    if (fw->state != FWG_STATE_IDLE && fw->state != FWG_STATE_ARMED) {
+        fw_zero_abort(&fw->zero, FW_ZWHY_INTERRUPTED, fw->state);
+        return;
+    }
+    if (causes & (FWG_FAULT_ENCODER_STALE | FWG_FAULT_ENCODER_INVALID)) {
+        fw_zero_abort(&fw->zero, FW_ZWHY_NO_HUB, 0u);
+        return;
+    }
+    bool usable[FW_MAX_CHANNELS];
+    for (unsigned i = 0u; i < FW_MAX_CHANNELS; i++) {
+        usable[i] = problems[i] == 0u;
+    }
+    fw_zero_add(&fw->zero, &fw->cfg, fw->in.thetadot_wide, fw->in.f_wide, usable);
+}
+
+/* ARMED -> RUNNING once the tare is done, with good inputs and the driver ready; -> IDLE (refused,
+ * nothing latched) on a bad input, a refused tare or a driver not ready in time.  The tick that
+ * completes the tare still outputs no torque: RUNNING starts on the next. */
+static void verify_arming(fw_t *fw, fw_time_t t, uint16_t causes, const uint16_t *problems)
 {
     uint16_t bad = unready(fw, causes);
     bool outside = !bad && outside_limits(fw);
     if (bad || outside) {
+        fw_zero_abort(&fw->zero, FW_ZWHY_ARM_REFUSED, 0u);
         transition(fw, FWG_EVENT_DISARM);
         refuse(fw, bad ? FW_REFUSAL_INPUTS : FW_REFUSAL_OUTSIDE_LIMITS, bad);
         return;
@@ -392,8 +435,21 @@ static void verify_arming(fw_t *fw, fw_time_t t, uint16_t causes)
         fw->has_armed_at = true;
         fw->armed_at = t;
     }
+    if (fw_zero_busy(&fw->zero)) {
+        zero_sample(fw, causes, problems);
+        if (fw->zero.state != FWG_ZERO_ZEROING && fw->zero.state != FWG_ZERO_ZEROED) {
+            transition(fw, FWG_EVENT_DISARM);
+            refuse(fw, FW_REFUSAL_ZEROING, 0u);
+            fw->refusal_zreason.kind = fw->zero.reason.kind;
+            fw->refusal_zreason.channel = fw->zero.reason.channel;
+            fw->refusal_zreason.value = fw->zero.reason.value;
+        }
+        return;
+    }
     if (fw->in.driver_ready) {
         transition(fw, FWG_EVENT_READY); /* this tick is the first sample */
+        fw->has_running_since = true;
+        fw->running_since = t;
     } else if (t - fw->armed_at >= fw->cfg.driver_ready_timeout_s - FW_TIME_EPS) {
         transition(fw, FWG_EVENT_DISARM);
         refuse(fw, FW_REFUSAL_DRIVER_TIMEOUT, 0u);
@@ -438,13 +494,26 @@ void fw_ctrl_update(fw_t *fw, fw_time_t t, fw_time_t period)
         fw->last_theta_wide = fw->in.theta_wide;
         fw->last_theta_seen = true;
     }
+    fw_zeroing_t *z = &fw->zero;
+    unsigned n = fw->cfg.n_channels;
+    bool drifted = fw_zero_drifted(z, n);
+    for (unsigned i = 0u; drifted && i < n; i++) { /* beyond its limit a channel leaves service until the next tare */
+        if (z->drift[i] == FWG_DRIFT_LIMIT) {
+            problems[i] |= FWG_FAULT_CHANNEL_DRIFT;
+        }
+    }
     channel_health(fw, t, problems, fade);
+    if (drifted) {
+        fw->channel_flags |= FWG_FAULT_CHANNEL_DRIFT | FWG_FAULT_DEGRADED;
+    }
     fw_ctrl_boot(fw);
     fw->ticked = true;
 
     /* state */
     if (fw->state == FWG_STATE_ARMED) {
-        verify_arming(fw, t, causes);
+        verify_arming(fw, t, causes, problems);
+    } else if (fw_zero_busy(z)) {
+        zero_sample(fw, causes, problems); /* a tare asked for in IDLE */
     }
     if ((causes & FWG_LATCHING) && fw->state == FWG_STATE_RUNNING) {
         fault(fw, causes & FWG_LATCHING);
@@ -452,10 +521,18 @@ void fw_ctrl_update(fw_t *fw, fw_time_t t, fw_time_t period)
         fault(fw, FWG_FAULT_DRIVER_FAULT); /* the driver left the torque-applying state on its own */
     }
 
-    /* control */
+    /* control: the channels' samples less their offsets */
+    fw_wide_t zf[FW_MAX_CHANNELS] = {0.0, 0.0, 0.0};
+    bool usable = true;
+    for (unsigned i = 0u; i < n; i++) {
+        zf[i] = z->shift ? fw->in.f_wide[i] - z->offsets[i] : fw->in.f_wide[i];
+        fw->in.f[i] = (fw_real_t)zf[i];
+        usable = usable && problems[i] == 0u;
+    }
     fw_real_t tau = FW_REAL(0.0);
     fw->has_out = false;
     if (fw->state == FWG_STATE_RUNNING) {
+        fw_zero_watch(z, &fw->cfg, fw->in.thetadot_wide, zf, usable);
         fw_real_t kf[FW_MAX_CHANNELS];
         for (unsigned i = 0u; i < fw->cfg.n_channels; i++) {
             kf[i] = fw->cfg.channels[i].kf;

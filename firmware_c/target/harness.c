@@ -58,7 +58,7 @@ int main(void)
     if (in < 0 || res < 0) {
         return fail(2);
     }
-    uint8_t hdr[8 + 13 * 8 + 8 + 4 + FW_MAX_CHANNELS * 32];
+    uint8_t hdr[8 + 14 * 8 + 20 + FW_MAX_CHANNELS * 64];
     if (sh_read(in, hdr, sizeof hdr) != 0 || u32(hdr) != 0x31565746u) { /* "FWV1" */
         return fail(3);
     }
@@ -78,19 +78,26 @@ int main(void)
     cfg.channel_fade_s = f64(p + 80);
     cfg.channel_recover_s = f64(p + 88);
     cfg.driver_ready_timeout_s = f64(p + 96);
-    p += 104;
-    cfg.overrun_fault_count = u32(p);
-    cfg.bus_fault_ticks = u32(p + 4);
-    cfg.has_torque_limit = p[8];
-    cfg.accumulation = p[9];
-    cfg.n_channels = p[10];
-    p += 12;
-    for (unsigned i = 0u; i < FW_MAX_CHANNELS; i++, p += 32) {
+    cfg.zero_max_velocity_rad_s = f64(p + 104);
+    p += 112;
+    cfg.zero_ticks = u32(p);
+    cfg.drift_ticks = u32(p + 4);
+    cfg.overrun_fault_count = u32(p + 8);
+    cfg.bus_fault_ticks = u32(p + 12);
+    cfg.has_torque_limit = p[16];
+    cfg.accumulation = p[17];
+    cfg.n_channels = p[18];
+    p += 20;
+    for (unsigned i = 0u; i < FW_MAX_CHANNELS; i++, p += 64) {
         cfg.channels[i].kf = (fw_real_t)f64(p);
         cfg.channels[i].range_f = f64(p + 8);
         cfg.channels[i].scale = f64(p + 16);
-        cfg.channels[i].source = p[24];
-        cfg.channels[i].has_status = p[25];
+        cfg.channels[i].zero_max_offset_f = f64(p + 24);
+        cfg.channels[i].zero_max_spread_f = f64(p + 32);
+        cfg.channels[i].drift_warn_f = f64(p + 40);
+        cfg.channels[i].drift_limit_f = f64(p + 48);
+        cfg.channels[i].source = p[56];
+        cfg.channels[i].has_status = p[57];
     }
     fw_init(&fw, &cfg);
     fw_boot(&fw);
