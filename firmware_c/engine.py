@@ -8,15 +8,14 @@ from __future__ import annotations
 import ctypes as C
 import math
 import time
+from dataclasses import replace
 
 import can
 
-from dataclasses import replace
-
 from firmware_model import Command, CommandResult, Fault, FirmwareConfig, Gains, State, Status
 from firmware_model.faults import describe
-from firmware_model.zeroing import ZeroState
 from firmware_model.telemetry import TickRecord
+from firmware_model.zeroing import ZeroState
 from hal.bus import Port
 from hal.codec import Drop
 from hal.drivers import DriverSetup, FlexrigDriver

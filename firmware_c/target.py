@@ -87,7 +87,7 @@ def worst_stack(ci_files: list[Path], root: str = "fw_tick") -> tuple[int, list[
             best = max(best, d, key=lambda x: x[0])
         if fn not in frame:
             raise CBuildError(f"no stack figure for {fn}")
-        return frame[fn] + best[0], [fn] + best[1]
+        return frame[fn] + best[0], [fn.rsplit("/", 1)[-1].replace(".c:", ".c: ")] + best[1]
 
     return depth(root, ())
 

@@ -281,8 +281,8 @@ REQUESTS = st.one_of(
        noise=st.floats(0.0, 50.0), adc=st.sampled_from([0.1, 1.0, 5.0]), accumulation=st.sampled_from(["increment", "rectangular"]),
        requests=st.lists(st.tuples(st.integers(0, 499), REQUESTS), max_size=12))
 def test_hypothesis_cases_byte_identical(kp, kv, kf, theta_f, noise, adc, accumulation, requests):
-    rig = sim_rig("--kp", repr(kp), "--kv", repr(kv), "--kf", repr(kf), "--theta-f", repr(theta_f), "--accumulation", accumulation,
-                  "--duration", "0.5")
+    rig = sim_rig(f"--kp={kp!r}", f"--kv={kv!r}", f"--kf={kf!r}", f"--theta-f={theta_f!r}", "--accumulation", accumulation,
+                  "--duration", "0.5")  # (the = form: argparse reads "-0.5" after a space as an option)
     if rig.strain_gauges:
         rig = dataclasses.replace(rig, strain_gauges=(dataclasses.replace(rig.strain_gauges[0], noise_ustrain=noise, adc_step_ustrain=adc),))
     vec = record_embedded("hyp", rig, 0.5)
