@@ -235,7 +235,8 @@ class CFirmware:
         nan = math.nan
         return Status(State(v.state), Fault(v.faults | v.channel_flags), CommandResult(v.last_result),
                       v.theta_rad if v.theta_seen else nan, v.tau_nm, tuple(v.integrals[:n]), v.v_ctrl if v.out_ok else nan,
-                      v.dt_margin if v.out_ok else nan, v.overruns, v.active_channels, ZeroState(v.zero_state), tuple(v.zero_offsets[:n]))
+                      v.dt_margin if v.out_ok else nan, v.overruns, v.active_channels, ZeroState(v.zero_state), tuple(v.zero_offsets[:n]),
+                      v.theta_f_rad)
 
     @property
     def last_record(self) -> TickRecord | None:
@@ -287,6 +288,13 @@ class _CDriver:
         self.joint_message = FlexrigDriver.joint_message
         self.sensors = {FlexrigDriver.joint_message: _CJointPort(engine)}
         self._profile = FlexrigDriver(DriverSetup(), None, engine.port.codec)  # its value-table words
+
+    def __getattr__(self, name: str):
+        """The rest of the profile's face (its cycle overrides, its bring-up words) is the flexrig
+        profile's own: none of it depends on the frames the C has taken."""
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self._profile, name)
 
     def safe_stop(self, port: Port, t: float | None) -> None:
         for fid, data in self.engine.fw.safe_stop_frames():

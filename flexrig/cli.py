@@ -215,9 +215,10 @@ def cmd_sim(a) -> int:
     from hal.drivers import profile_class
 
     load = bus_load(run.ports["firmware"].codec, getattr(a, "bitrate", None) or rig.bus.bitrate,
-                    exclude=profile_class(rig.driver.profile).replaces)
+                    exclude=profile_class(rig.driver.profile).replaces, cycles=run.loop.hardware.driver.cycle_overrides())
     summ.update(faults={"injected": [i.as_dict() for i in injections], "detected": fault_timeline(run.firmware),
                         "reasons": {f.name: w for f, w in run.firmware.fault_reasons.items()}})
+    summ.update(arm_refused=run.firmware.refusal or None, driver_problem=run.loop.hardware.driver.problem(run.rig.t) or None)
     summ.update(engine=engine, final_state=run.firmware.state.name, bitrate=getattr(a, "bitrate", None) or rig.bus.bitrate,
                 bus_load_pct=round(load["percent"], 2), wall_s=round(run.wall_s, 3), out_dir=str(out))
     write_outputs(out, run, summ)
@@ -250,7 +251,7 @@ def direct_engine(choice: str, rig) -> str:
     has_numba = importlib.util.find_spec("numba") is not None
     if choice == "compiled":
         if not has_numba:
-            raise UsageError("--engine compiled needs numba (pip install 'flexrig[fast]')")
+            raise UsageError("--engine compiled needs numba, which did not import here (pip install numba)")
         return "compiled"
     long_run = rig.run.duration_s * rig.run.rate_hz >= COMPILED_MIN_TICKS
     return "compiled" if long_run and has_numba else "firmware"
@@ -503,6 +504,10 @@ def build_parser() -> Parser:
     b.add_argument("--quick", action="store_true", help="a shortened run (under a minute)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
+
+    from .monitor import add_parser as add_monitor_parser
+
+    add_monitor_parser(sub)
 
     c = sub.add_parser("ctl", help="operator host: arm, disarm, setpoint X, estop, reset, status, gains")
     c.add_argument("action", choices=["arm", "disarm", "setpoint", "estop", "reset", "status", "gains"])

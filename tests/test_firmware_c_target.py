@@ -29,7 +29,8 @@ BOUNDED = {("TorqueCommand", "TorqueCmd"): "tau", ("FwStatus", "HubAngleFw"): "t
            ("FwTelemetry", "LyapunovCtrl"): "v_ctrl", ("FwTelemetry", "DtMargin"): "dt_margin",
            ("FwAccum", "Accum0"): 0, ("FwAccum", "Accum1"): 1, ("FwAccum", "Accum2"): 2,
            # the tare's offsets are double on both builds, rounded to float once to be encoded
-           ("FwZero", "ZeroOffset0"): "offset", ("FwZero", "ZeroOffset1"): "offset", ("FwZero", "ZeroOffset2"): "offset"}
+           ("FwZero", "ZeroOffset0"): "offset", ("FwZero", "ZeroOffset1"): "offset", ("FwZero", "ZeroOffset2"): "offset",
+           ("FwSetpoint", "SetpointFw"): "offset"}  # (theta_f: the decoded setpoint, float on the target)
 CODEC = Codec()
 
 

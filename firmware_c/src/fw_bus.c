@@ -246,6 +246,10 @@ static void status_frame(fw_t *fw, unsigned which, fw_frame_t *fr)
         m.lyapunov_ctrl = (uint16_t)ENCODE_MARKED(FW_TELEMETRY, LYAPUNOV_CTRL, out_ok, fw->out.v_ctrl);
         m.dt_margin = (int16_t)ENCODE_MARKED(FW_TELEMETRY, DT_MARGIN, out_ok, fw->out.dt_margin);
         flexrig_fw_telemetry_pack(fr->data, &m, sizeof fr->data);
+    } else if (which == FWG_STATUS_FW_SETPOINT) {
+        struct flexrig_fw_setpoint_t m = {0u, counter, 0};
+        m.setpoint_fw = ENCODE_MARKED(FW_SETPOINT, SETPOINT_FW, true, fw->cfg.theta_f_rad);
+        flexrig_fw_setpoint_pack(fr->data, &m, sizeof fr->data);
     } else if (which == FWG_STATUS_FW_ZERO) {
         unsigned n = fw->cfg.n_channels; /* a channel not fitted: not available */
         const fw_wide_t *o = fw->zero.offsets;
