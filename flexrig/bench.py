@@ -286,12 +286,14 @@ def bench_realtime(seconds: float, engine: str = "python") -> dict:
     if engine == "c":  # the C engine's figures beside the Python engine's (same names, rt_c_)
         return {"rt_c_period_err_us_p99": fw_err["p99"], "rt_c_missed": fw_missed, "rt_c_compute_us_p50": pct(compute, 50) * 1e6,
                 "rt_c_compute_us_p99": pct(compute, 99) * 1e6, "rt_c_baseline_period_err_us_p99": bare["p99"],
-                "rt_c_baseline_missed": bare_missed, "rt_c_final_state": fw.state.name, "rt_c_faults": str(fw.faults)}
+                "rt_c_baseline_missed": bare_missed, "rt_c_final_state": fw.state.name, "rt_c_faults": str(fw.faults),
+                "rt_c_arm_refused": fw.refusal or None}
     return {"rt_period_err_us_p50": fw_err["p50"], "rt_period_err_us_p99": fw_err["p99"], "rt_period_err_us_max": fw_err["max"],
             "rt_missed": fw_missed, "rt_compute_us_p50": pct(compute, 50) * 1e6, "rt_compute_us_p99": pct(compute, 99) * 1e6,
             "rt_baseline_period_err_us_p50": bare["p50"],
             "rt_baseline_period_err_us_p99": bare["p99"], "rt_baseline_period_err_us_max": bare["max"], "rt_baseline_missed": bare_missed,
-            "rt_final_state": fw.state.name, "rt_faults": str(fw.faults), "rt_final_theta_rad": theta, "rt_privileges": privileges}
+            "rt_final_state": fw.state.name, "rt_faults": str(fw.faults), "rt_arm_refused": fw.refusal or None, "rt_final_theta_rad": theta,
+            "rt_privileges": privileges}
 
 
 def bench_lockstep(seconds: float) -> dict:
