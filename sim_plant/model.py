@@ -12,11 +12,31 @@ from typing import Callable
 import numpy as np
 import scipy.linalg
 
-from .params import BeamParams, ParameterError
+from .params import BeamParams, ParameterError, check_count
 
 # Measurement kinds of Lemma 1: which derivative of y the channel reads (acceleration is special).
 DERIVATIVE = {"deflection": 0, "rotation": 1, "strain": 2, "shear": 3}
 KINDS = tuple(DERIVATIVE) + ("acceleration",)
+MODELS = ("amm", "fem")
+# Building the assumed-modes plant costs about 2 s at 30 modes and grows steeply beyond (13 s at
+# 60); 400 Hermite elements is 800 degrees of freedom, whose ZOH is still quick.
+MAX_MODES = 30
+MAX_ELEMENTS = 400
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Which discretisation, and how fine: the one place these limits are checked."""
+
+    kind: str = "amm"  # assumed modes (exact eigenfunctions) or fem (Hermite finite elements)
+    modes: int = 4  # assumed modes (amm); with fem, how many modes are reported
+    elements: int = 8  # finite elements (fem)
+
+    def __post_init__(self) -> None:
+        if self.kind not in MODELS:
+            raise ParameterError(f"model kind must be one of {', '.join(MODELS)}, got {self.kind!r}")
+        check_count("modes", self.modes, 1, MAX_MODES)
+        check_count("elements", self.elements, 1, MAX_ELEMENTS)
 
 
 @dataclass(frozen=True)
@@ -131,8 +151,15 @@ def build_model(params: BeamParams, model: str = "amm", modes: int = 4, elements
     from .amm import build_amm
     from .fem import build_fem
 
-    if model == "amm":
-        return build_amm(params, modes)
-    if model == "fem":
-        return build_fem(params, elements if elements is not None else max(2 * modes, 8))
-    raise ParameterError(f"unknown plant model {model!r} (known: amm, fem)")
+    if model not in MODELS:
+        raise ParameterError(f"unknown plant model {model!r} (known: {', '.join(MODELS)})")
+    try:
+        with np.errstate(over="raise", invalid="raise", divide="raise"):  # (underflow, decaying terms going to 0, is fine)
+            m = build_amm(params, modes) if model == "amm" else build_fem(params, elements if elements is not None else max(2 * modes, 8))
+        if not (np.isfinite(m.M).all() and np.isfinite(m.K).all()):
+            raise FloatingPointError("the mass or stiffness matrix is not finite")
+        np.linalg.cholesky(m.M)  # the mass matrix must be positive definite in double precision
+        return m
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as e:  # (ValueError: scipy refusing a non-finite matrix)
+        # parameters each admissible but together beyond double precision (L = 1e300 m, M_t = 1e300 kg)
+        raise ParameterError(f"the plant cannot be discretised ({model}) with these parameters: {type(e).__name__}: {e}") from None

@@ -70,10 +70,10 @@ def test_bad_options_are_one_line_and_exit_2(args, needle):
 
 @pytest.mark.parametrize(
     "args,needle",
-    [(["sim", "--driver", "odrive", "--node-id", "2"], "StrainSample"), (["sim", "--driver", "odrive", "--node-id", "99"], "node-id"),
+    [(["sim", "--driver", "odrive", "--node-id", "2"], "StrainSample"), (["sim", "--driver", "odrive", "--node-id", "99"], "node_id"),
      (["sim", "--driver", "canopen"], "driver"), (["sim", "--direct", "--driver", "odrive", "--rig", "examples/odrive.toml"], "--direct"),
      (["sim", "--engine", "compiled"], "--engine"), (["sim", "--direct", "--engine", "jit"], "engine"),
-     (["firmware", "--driver", "odrive", "--torque-cap", "0"], "torque-cap"),
+     (["firmware", "--rig", "examples/odrive.toml", "--torque-cap", "0"], "torque-cap"),
      (["firmware", "--torque-cap", "25", "-i", "virtual", "-c", "x"], "only lower"),
      (["firmware", "--driver", "odrive", "--node-id", "0", "--dry-run", "-i", "virtual", "-c", "x"], "EStop"),
      (["ctl", "gains", "--kp", "1", "-i", "virtual", "-c", "x"], "--kv"), (["ctl", "arm", "--kp", "1", "-i", "virtual", "-c", "x"], "gains"),
