@@ -349,10 +349,10 @@ def test_firmware_process_engine_c_regulates_and_answers_the_operator(remote_bus
             assert time.monotonic() < deadline, st.stderr
         r = ctl(remote_bus, "setpoint", "9.0")  # outside the joint limits
         assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_VALUE"
-        r = ctl(remote_bus, "gains", "--kp", "0", "--kv", "5", "--kf", "100")
-        assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_VALUE"
         r = ctl(remote_bus, "arm")
         assert r.returncode == 0 and json.loads(r.stdout)["ConfigResult"] == "ACCEPTED", r.stdout + r.stderr
+        r = ctl(remote_bus, "gains", "--kp", "10", "--kv", "5", "--kf", "100")  # gains outside IDLE
+        assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_STATE", r.stdout + r.stderr
         fw_out, fw_err = fw.communicate(timeout=180)
         rig.communicate(timeout=60)
     finally:
