@@ -238,6 +238,23 @@ def test_drift_and_a_zero_request_byte_identical():
     assert records[-1].state in (2, 3) and not records[-1].faults & 0x400  # re-zeroed and armed again
 
 
+def test_gains_for_a_channel_not_fitted_are_rejected_alike():
+    """A staged kf for a channel the rig has not fitted makes the whole set a wrong request
+    (REJECTED_VALUE); staged zeros do not."""
+    vec = recorded("kf500", sim_rig(), 2.0)  # one channel
+    op = Codec()
+    op.set_counter("OperatorCommand", 1)  # the run's ARM at t = 0 was counter 0
+    for k, (name, values) in [(300, ("OperatorCommand", {"Request": 2, "Setpoint": 0.0})),
+                              (310, ("GainConfigKf", {"Kf1": 100.0, "Kf2": 0.0})), (320, ("GainConfig", {"Kp": 20.0, "Kv": 5.0, "Kf0": 300.0})),
+                              (400, ("GainConfigKf", {"Kf1": 0.0, "Kf2": 0.0})), (410, ("GainConfig", {"Kp": 20.0, "Kv": 5.0, "Kf0": 300.0}))]:
+        vec.ticks[k].rx.append(operator_frames(op, name, values))
+    expected, records = replay_model(vec)
+    assert_back_to_back(vec, expected, records)
+    spec = Codec().spec("FwStatus")
+    results = {k: spec.message.decode(d)["ConfigResult"] for k in (390, 490) for fid, d in expected[k] if fid == spec.frame_id}
+    assert str(results[390]) == "REJECTED_VALUE" and str(results[490]) == "ACCEPTED"
+
+
 def test_square_root_is_pythons():
     """The tare's spread: the C's integer square root is correctly rounded (math.sqrt's value) on
     random doubles of every magnitude, subnormals, exact squares and their neighbours."""

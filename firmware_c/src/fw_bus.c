@@ -65,6 +65,13 @@ static void gain_config(fw_t *fw, const uint8_t *data, uint8_t len)
     flexrig_gain_config_unpack(&m, data, len);
     unsigned n = fw->cfg.n_channels;
     fw_real_t kf[FW_MAX_CHANNELS] = {flexrig_gain_config_kf0_decode(m.kf0), fw->staged_kf[0], fw->staged_kf[1]};
+    bool carried[FW_MAX_CHANNELS] = {true, fw->staged_kf_set, fw->staged_kf_set}; /* (unstaged: the model's NaN) */
+    for (unsigned i = n; i < FW_MAX_CHANNELS; i++) {
+        if (carried[i] && kf[i] != FW_REAL(0.0)) {
+            fw_req_invalid(fw); /* a gain for a channel the rig has not fitted: the set is rejected, never dropped */
+            return;
+        }
+    }
     if (n >= 2u && !fw->staged_kf_set) {
         fw_req_invalid(fw); /* kf1 is the model's NaN: Channel(kf=nan) is a ConfigError */
         return;
