@@ -192,6 +192,8 @@ def cmd_sim(a) -> int:
     injections = tuple(parse_injection(f) for f in a.fault)
     if a.direct and a.driver is not None:
         raise UsageError("--driver chooses the CAN rig's motor driver protocol; --direct has no bus")
+    if a.direct and a.engine == "c":
+        raise UsageError("--engine c runs the C firmware on the CAN rig (it reads frames); leave out --direct")
     if a.direct and injections:
         raise UsageError("--fault acts on the CAN rig's devices and frames; it cannot be combined with --direct")
     if a.direct:
@@ -217,8 +219,9 @@ def cmd_sim(a) -> int:
                         regulation_start_s=run.firmware.running_since, final_state=run.firmware.state.name, engine="firmware")
         print_summary(summ, a.json)
         return 0
-    if a.engine != "auto":
-        raise UsageError("--engine chooses how --direct runs; the CAN rig always runs the firmware object")
+    if a.engine not in ("auto", "c"):
+        raise UsageError("--engine firmware|compiled chooses how --direct runs; on the CAN rig --engine c runs the C firmware")
+    engine = c_engine_or_exit(rig) if a.engine == "c" else "python"
     from hal.bus import open_bus
 
     from .outputs import output_dir, writing
@@ -230,9 +233,9 @@ def cmd_sim(a) -> int:
         open_bus(a).shutdown()  # fail early with one line if the bus cannot be opened
         factory = lambda: open_bus(a)  # noqa: E731
     run = run_embedded(rig, rig.run.duration_s, log_path=out / "can.log", progress=None if a.json else progress_bar(),
-                       bus_factory=factory, injections=injections, history=False, telemetry_path=out / "telemetry.csv",
+                       bus_factory=factory, injections=injections, history=False, engine=engine, telemetry_path=out / "telemetry.csv",
                        log_max_bytes=log_max_bytes(a), log_max_seconds=a.log_split_s or 0.0)
-    summ = sim_summary(run, rig, injections, out)
+    summ = sim_summary(run, rig, injections, out, engine)
     with writing(out, "the run's summary and plot"):
         write_outputs(out, run, summ)
     print_summary(summ, a.json)
@@ -241,6 +244,18 @@ def cmd_sim(a) -> int:
 
 def log_max_bytes(a) -> int:
     return int(round(a.log_max_mb * 1e6)) if getattr(a, "log_max_mb", None) else 0
+
+
+def c_engine_or_exit(rig) -> str:
+    """'c' when the C firmware builds and loads here and runs this rig, else a one-line UsageError (exit 2)."""
+    from firmware_c.engine import available
+
+    if rig.driver.profile != "flexrig":
+        raise UsageError(f"--engine c runs the flexrig driver profile only (this rig's driver is {rig.driver.profile})")
+    why = available()
+    if why:
+        raise UsageError(f"--engine c: {why}")
+    return "c"
 
 
 COMPILED_MIN_TICKS = 60_000  # below this, importing numba costs more than the firmware object saves
@@ -355,7 +370,8 @@ def cmd_firmware(a) -> int:
             ok, report = dry_run(rig, bus, a.listen, a.log)
             print(json.dumps(report) if a.json else report["text"])
             return 0 if ok else 1
-        out = run_firmware_process(rig, bus, a.realtime, a.duration, a.log, a.telemetry, log_split=(log_max_bytes(a), a.log_split_s or 0.0))
+        engine = c_engine_or_exit(rig) if a.engine == "c" else "python"
+        out = run_firmware_process(rig, bus, a.realtime, a.duration, a.log, a.telemetry, engine=engine, log_split=(log_max_bytes(a), a.log_split_s or 0.0))
     finally:
         bus.shutdown()
     return report_node(out)
@@ -442,6 +458,20 @@ def cmd_sweep(a) -> int:
     return 0
 
 
+def cmd_firmware_c(a) -> int:
+    """Build the C firmware for the host and the Cortex-M4F, run the target on a recorded vector
+    under QEMU and report its size, stack and instructions per tick."""
+    from firmware_c.build import CBuildError
+    from firmware_c.target import format_report, main_report
+
+    try:
+        report = main_report(a.seconds)
+    except CBuildError as e:
+        raise UsageError(str(e)) from None
+    print(json.dumps(report, indent=2) if a.json else format_report(report))
+    return 0
+
+
 def cmd_bench(a) -> int:
     from .bench import main as bench_main
 
@@ -490,10 +520,11 @@ def build_parser() -> Parser:
 
     s = sub.add_parser("sim", help="the rig and the firmware over CAN in one process (lockstep), or --direct")
     s.add_argument("--direct", action="store_true", help="in-process, no bus (the fast path for studies)")
-    s.add_argument("--engine", choices=("auto", "firmware", "compiled"), default="auto",
+    s.add_argument("--engine", choices=("auto", "firmware", "compiled", "c"), default="auto",
                    help="with --direct: the firmware object, or the compiled loop (numba; the same trajectory, "
                         "falls back to the firmware object if a tick leaves the healthy path); auto: compiled "
-                        f"from {COMPILED_MIN_TICKS} ticks when numba is installed")
+                        f"from {COMPILED_MIN_TICKS} ticks when numba is installed. On the CAN rig: c runs the C firmware "
+                        "(firmware_c/, built with the system C compiler at first use)")
     s.add_argument("--rig", help="rig file (TOML); default: the paper's kf = 500 case")
     s.add_argument("--out", help="output folder (default: a fresh sim-out-* folder here)")
     s.add_argument("--kp", type=number, help="N m/rad (default 14.58)")
@@ -527,6 +558,7 @@ def build_parser() -> Parser:
     f = add_node_parser(sub, "firmware", "the firmware loop as a CAN process",
                         "fixed rate on the wall clock (default: lockstep, paced by the rig)", "stop this many seconds after entering RUNNING")
     f.add_argument("--telemetry", help="write per-tick telemetry CSV here as it runs")
+    f.add_argument("--engine", choices=("python", "c"), default="python", help="the firmware model (python) or the C firmware (c)")
     f.add_argument("--torque-cap", type=number, metavar="NM", help="a lower torque limit for a first run (N m, hub side)")
     f.add_argument("--dry-run", action="store_true", help="listen only: report every device's feedback, rate and age; send nothing")
     f.add_argument("--listen", type=positive_float, default=2.0, help="seconds the dry run listens (default 2)")
@@ -550,6 +582,11 @@ def build_parser() -> Parser:
     w.add_argument("--out", default="sweep-out", help="output folder (default ./sweep-out)")
     w.add_argument("--json", action="store_true")
     w.set_defaults(func=cmd_sweep)
+
+    fc = sub.add_parser("firmware-c", help="build the C firmware (host and Cortex-M4F), run the target under QEMU: size, stack, instructions per tick")
+    fc.add_argument("--seconds", type=positive_float, default=2.0, help="simulated seconds of the recorded kf500 vector (default 2)")
+    fc.add_argument("--json", action="store_true")
+    fc.set_defaults(func=cmd_firmware_c)
 
     b = sub.add_parser("bench", help="speed figures beside their baselines (tick, real time, lockstep, ZOH, bus load, sweep, memory)")
     b.add_argument("--quick", action="store_true", help="a shortened run (under a minute)")

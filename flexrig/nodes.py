@@ -64,8 +64,8 @@ def log_channel(bus: can.BusABC) -> str:
 
 
 def run_firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
-                         telemetry: str | None, pace_timeout_s: float = 0.5, log_split: tuple[int, float] = (0, 0.0)) -> dict:
-    return _maybe_privileged("firmware", realtime, _firmware_process, rig, bus, realtime, duration_s, log, telemetry, pace_timeout_s, log_split)
+                         telemetry: str | None, pace_timeout_s: float = 0.5, log_split: tuple[int, float] = (0, 0.0), engine: str = "python") -> dict:
+    return _maybe_privileged("firmware", realtime, _firmware_process, rig, bus, realtime, duration_s, log, telemetry, pace_timeout_s, log_split, engine)
 
 
 def _maybe_privileged(who: str, realtime: bool, run, *args):
@@ -79,9 +79,9 @@ def _maybe_privileged(who: str, realtime: bool, run, *args):
 
 
 def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
-                      telemetry: str | None, pace_timeout_s: float, log_split: tuple[int, float]) -> dict:
+                      telemetry: str | None, pace_timeout_s: float, log_split: tuple[int, float], engine: str = "python") -> dict:
     port = _port(bus, rig, "FIRMWARE", log, realtime, log_split=log_split)
-    fw, hw = make_firmware(port, rig)
+    fw, hw = make_firmware(port, rig, engine)
     fw.record = False  # a process may run for hours: stream telemetry, keep nothing per tick
     clock = RealTimeClock() if realtime else SimulatedClock()
     hw.pace_timeout_s = None if realtime else pace_timeout_s  # lockstep: each read waits for the tick's sensor frames

@@ -49,15 +49,22 @@ def make_driver_profile(rig: Rig, codec: Codec):
     return profile_class(rig.driver.profile)(rig.driver_setup(), rig.firmware.limits.torque_limit_nm, codec)
 
 
-def make_firmware(port: Port, rig: Rig, start: bool = True, serve: Callable[[], None] | None = None) -> tuple[Firmware, FirmwareBus]:
+def make_firmware(port: Port, rig: Rig, engine: str = "python", start: bool = True,
+                  serve: Callable[[], None] | None = None) -> tuple[Firmware, FirmwareBus]:
     """The firmware and its bus side; the joint encoder's step (for the plausibility checks) is the
-    driver profile's.  With start, the driver is brought up first (a CANopen drive's NMT, SDO and
-    PDO mapping, before the loop's first tick; serve: a one-process run's rig, which answers)."""
+    driver profile's.  engine "c": the C firmware (firmware_c/), controller and bus side in one.
+    With start, the driver is brought up first (a CANopen drive's NMT, SDO and PDO mapping, before
+    the loop's first tick; serve: a one-process run's rig, which answers)."""
     driver = make_driver_profile(rig, port.codec)
     if start:
         driver.start(port, 0.0, serve)
     limits = replace(rig.firmware.limits, encoder_step_rad=driver.encoder_step_rad())
-    fw = Firmware(replace(rig.firmware, limits=limits))
+    config = replace(rig.firmware, limits=limits)
+    if engine == "c":
+        from firmware_c.engine import make_c_firmware
+
+        return make_c_firmware(port, rig, config)
+    fw = Firmware(config)
     return fw, FirmwareBus(port, rig.channel_sources(), fw.handle, fw.status, driver=driver)
 
 
@@ -177,7 +184,8 @@ class EmbeddedRun:
 
 def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, progress: Callable[[float], None] | None = None,
                  bus_factory: Callable[[], can.BusABC] | None = None, injections: tuple = (), history: bool = True,
-                 telemetry_path: Path | None = None, log_max_bytes: int = 0, log_max_seconds: float = 0.0) -> EmbeddedRun:
+                 telemetry_path: Path | None = None, log_max_bytes: int = 0, log_max_seconds: float = 0.0,
+                 engine: str = "python") -> EmbeddedRun:
     """Rig, firmware and operator in one process on python-can's virtual bus, in lockstep.
 
     Each period the rig's loop ticks (it takes the torque sent at t_{k-1}, steps the exact ZOH
@@ -205,7 +213,7 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
     stream = None
     try:
         node = make_rig(ports["rig"], rig, injections)
-        fw, hw = make_firmware(ports["firmware"], rig, serve=lambda: node.advance_to(node.t))  # (the rig answers the bring-up at t = 0)
+        fw, hw = make_firmware(ports["firmware"], rig, engine, serve=lambda: node.advance_to(node.t))  # (the rig answers the bring-up at t = 0)
         fw.record = history
         lockstep = Lockstep(node, fw, hw, rig.run.rate_hz, keep=None if history else 10_000)
         loop, clock = lockstep.firmware, lockstep.clock
@@ -288,7 +296,7 @@ def summary(run: "EmbeddedRun", rate_hz: float, extra: dict) -> dict:
     return s
 
 
-def sim_summary(run: EmbeddedRun, rig: Rig, injections: tuple, out: Path) -> dict:
+def sim_summary(run: EmbeddedRun, rig: Rig, injections: tuple, out: Path, engine: str = "python") -> dict:
     """`flexrig sim`'s summary: the regulation's metrics, the run's facts, the faults injected and
     detected, the bus load of the rig's own profile."""
     from hal.busload import bus_load
@@ -302,7 +310,7 @@ def sim_summary(run: EmbeddedRun, rig: Rig, injections: tuple, out: Path) -> dic
                         "reasons": {f.name: w for f, w in fw.fault_reasons.items()}})
     summ.update(arm_refused=fw.refusal or None, driver_problem=driver.problem(run.rig.t) or None)
     g = fw.gains
-    summ.update(final_state=fw.state.name, bitrate=rig.bus.bitrate, bus_load_pct=round(load["percent"], 2), wall_s=round(run.wall_s, 3),
+    summ.update(engine=engine, final_state=fw.state.name, bitrate=rig.bus.bitrate, bus_load_pct=round(load["percent"], 2), wall_s=round(run.wall_s, 3),
                 out_dir=str(out), gains=f"kp {g.kp_nm_per_rad:g}, kv {g.kv_nms_per_rad:g}, kf " + (", ".join(f"{c.kind}@{c.location_m:g} m {c.kf:g}" for c in g.channels) or "none"))
     return summ
 
