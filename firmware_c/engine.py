@@ -14,13 +14,13 @@ from typing import NamedTuple
 import can
 
 from firmware_model import Command, CommandResult, Fault, FirmwareConfig, Gains, State, Status
-from firmware_model.faults import describe
+from firmware_model.faults import explain
 from firmware_model.telemetry import TickRecord
 from firmware_model.zeroing import ZeroState
 from hal.bus import Port
 from hal.codec import Drop
 from hal.drivers import DriverSetup, FlexrigDriver
-from hal.ports import ChannelSource
+from hal.samples import ChannelSource
 
 from . import binding as B
 from .build import CBuildError, host_library
@@ -224,7 +224,7 @@ class CFirmware:
             why = self._reason(v.refusal_reason)
             flags = Fault(v.refusal_flags)
             return "; ".join(f"{d} ({why})" if f is Fault.ENCODER_INVALID and why else d
-                             for f, d in zip((f for f in Fault if f and f in flags), describe(flags)))
+                             for f, d in zip((f for f in Fault if f and f in flags), explain(flags)))
         if v.refusal == 3:
             return f"the driver did not become ready within driver_ready_timeout_s = {self.config.driver_ready_timeout_s} s"
         if v.refusal == 5:
@@ -273,7 +273,7 @@ class CZeroing:
 
 
 class _CJointPort:
-    """hal.ports.SensorPort's face for the C's joint port (update count, last hub angle)."""
+    """hal.samples.LatestSample's face for the C's joint port (update count, last hub angle)."""
 
     def __init__(self, fw: CFirmware):
         self.fw = fw

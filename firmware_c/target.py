@@ -4,7 +4,6 @@ STM32F405, the ODrive v3's chip), run under qemu-system-arm with semihosting on 
 vectors, with its image size, worst stack depth and instructions per tick."""
 from __future__ import annotations
 
-import os
 import re
 import shutil
 import struct

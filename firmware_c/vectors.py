@@ -11,10 +11,8 @@ from dataclasses import dataclass, field
 
 import can
 
-from firmware_model import Firmware
 from hal.bus import Port
 from hal.codec import Codec
-from hal.firmware_io import FirmwareBus
 
 from .engine import CFirmware
 

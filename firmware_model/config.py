@@ -3,14 +3,16 @@ construction.  A bad value raises ConfigError with one sentence naming the field
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+
+from .errors import ConfigurationError
 
 # The measurement kinds of Lemma 1.  f must vanish when the arm is static and undeformed.
 CHANNEL_KINDS = ("strain", "acceleration", "deflection", "rotation", "shear")
 ACCUMULATIONS = ("increment", "rectangular")
 
 
-class ConfigError(ValueError):
+class ConfigError(ConfigurationError):
     """A configuration value is invalid; the message names it."""
 
 

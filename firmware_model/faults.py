@@ -39,6 +39,6 @@ LATCHING = Fault.ENCODER_STALE | Fault.ENCODER_INVALID | Fault.TORQUE_INVALID | 
 # The others describe the channels' condition now, and clear when the channel recovers.
 
 
-def describe(flags: Fault) -> list[str]:
+def explain(flags: Fault) -> list[str]:
     """'NAME: description' for every flag set."""
     return [f"{f.name}: {DESCRIPTIONS[f]}" for f in Fault if f and f in flags]

@@ -11,7 +11,7 @@ from enum import IntEnum
 from typing import NamedTuple
 
 from .config import ConfigError, FirmwareConfig, Gains
-from .faults import LATCHING, Fault, describe
+from .faults import LATCHING, Fault, explain
 from .law import LawOutput, LawState, Measurement, control_step
 from .states import Event, State, next_state
 from .telemetry import TickRecord
@@ -182,7 +182,7 @@ class Firmware:
     def _explain(self, flags: Fault) -> str:
         """The flags in words, each with the tick's reason when there is one."""
         return "; ".join(f"{d} ({self.cause_reasons[f]})" if f in self.cause_reasons else d
-                         for f, d in zip((f for f in Fault if f and f in flags), describe(flags)))
+                         for f, d in zip((f for f in Fault if f and f in flags), explain(flags)))
 
     def _unready(self, causes: Fault) -> Fault:
         """What in a tick's inputs forbids arming: a latching cause or a channel problem (drift

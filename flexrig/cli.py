@@ -167,9 +167,9 @@ def rig_from_args(a):
     gains = Gains(a.kp if a.kp is not None else gains.kp_nm_per_rad, a.kv if a.kv is not None else gains.kv_nms_per_rad, gains.channels)
     rate = a.rate if a.rate is not None else rig.run.rate_hz
     limits = replace(fw.limits, torque_limit_nm=a.torque_limit) if a.torque_limit is not None else fw.limits
-    fw = replace(fw, rate_hz=rate, gains=gains, limits=limits, theta_f_rad=a.theta_f if a.theta_f is not None else fw.theta_f_rad,
+    fw = replace(fw, gains=gains, limits=limits, theta_f_rad=a.theta_f if a.theta_f is not None else fw.theta_f_rad,
                  accumulation=a.accumulation or fw.accumulation)
-    run = replace(rig.run, rate_hz=rate, duration_s=a.duration if a.duration is not None else rig.run.duration_s)
+    run = replace(rig.run, rate_hz=rate, duration_s=a.duration if a.duration is not None else rig.run.duration_s)  # (the firmware's rate follows: Rig)
     bus = replace(rig.bus, bitrate=a.bitrate) if getattr(a, "bitrate", None) is not None else rig.bus
     rig = replace(rig, firmware=fw, run=run, bus=bus)
     return check_run_length(rig) if a.direct else validate(rig)
@@ -347,12 +347,9 @@ def cmd_rig(a) -> int:
     if any(i.kind == "estop" for i in injections):
         raise UsageError("the E-stop is the operator's: use `flexrig ctl estop` (or `flexrig sim --fault estop@S`)")
     check_node_outputs(a)
-    bus = open_bus(a)
-    try:
+    with open_bus(a) as bus:
         out = run_rig_process(rig, bus, a.realtime, a.duration, a.log, a.summary, a.idle_exit, injections,
                               log_split=(log_max_bytes(a), a.log_split_s or 0.0))
-    finally:
-        bus.shutdown()
     return report_node(out)
 
 
@@ -364,16 +361,13 @@ def cmd_firmware(a) -> int:
 
     rig = apply_torque_cap(load_rig(a.rig, driver_overrides(a), deploy=True), a.torque_cap)
     check_node_outputs(a)
-    bus = open_bus(a)
-    try:
+    with open_bus(a) as bus:
         if a.dry_run:
             ok, report = dry_run(rig, bus, a.listen, a.log)
             print(json.dumps(report) if a.json else report["text"])
             return 0 if ok else 1
         engine = c_engine_or_exit(rig) if a.engine == "c" else "python"
         out = run_firmware_process(rig, bus, a.realtime, a.duration, a.log, a.telemetry, engine=engine, log_split=(log_max_bytes(a), a.log_split_s or 0.0))
-    finally:
-        bus.shutdown()
     return report_node(out)
 
 
@@ -381,7 +375,7 @@ def cmd_ctl(a) -> int:
     from hal.bus import open_bus
     from hal.codec import Codec
 
-    from .ctl import CtlTimeout, Operator, check_gains, check_setpoint, describe
+    from .ctl import Operator, check_gains, check_setpoint, status_fields
     from .rigfile import load_rig
 
     if a.action == "setpoint" and a.value is None:
@@ -400,9 +394,7 @@ def cmd_ctl(a) -> int:
         check_gains(codec, a.kp, a.kv, a.kf, rig.firmware.gains.channels if rig else None)
     if a.action == "setpoint":
         check_setpoint(codec, a.value, rig.firmware.limits if rig else None)
-    bus = open_bus(a)
-    op = Operator(bus, codec)
-    try:
+    with open_bus(a) as bus, Operator(bus, codec) as op:
         if a.action == "estop":
             latest = op.estop(a.timeout)
         elif a.action == "status":
@@ -413,13 +405,7 @@ def cmd_ctl(a) -> int:
             latest = op.zero(a.timeout)
         else:
             latest = op.request(a.action, a.value or 0.0, a.timeout)
-    except CtlTimeout as e:
-        print(f"flexrig ctl: error: {e}", file=sys.stderr)
-        return 3
-    finally:
-        op.close()
-        bus.shutdown()
-    st = describe(op.codec, latest)
+    st = status_fields(op.codec, latest)
     print(json.dumps(st) if a.json else "\n".join(f"{k:16s} {v}" for k, v in st.items()))
     if a.action in ("arm", "disarm", "reset", "setpoint", "gains", "zero") and st.get("ConfigResult") != "ACCEPTED":
         return 1
@@ -637,21 +623,6 @@ def _interrupt(signum, frame) -> None:
     raise Interrupted(signum)
 
 
-def _usage_errors() -> tuple[type[BaseException], ...]:
-    """Every exception that means bad input (one line, exit 2); importing them loads the project."""
-    from firmware_model import ConfigError
-    from hal.bus import BusError
-    from hal.codec import CodecError
-    from hal.drivers import DriverSetupError
-    from sim_plant import ParameterError
-    from rig.injection import InjectionError
-
-    from .rigfile import RigFileError
-    from .sweep import SweepError
-
-    return (UsageError, ConfigError, ParameterError, RigFileError, BusError, InjectionError, SweepError, DriverSetupError, CodecError)
-
-
 def main(argv: list[str] | None = None) -> int:
     """Exit codes: 0 done, 1 refused (ctl: the firmware rejected the request; firmware --dry-run:
     not ready to arm), 2 bad input, 3 no answer (ctl), 130 SIGINT, 143 SIGTERM."""
@@ -662,13 +633,13 @@ def main(argv: list[str] | None = None) -> int:
     _signalled.clear()
     _partial_line[0] = False
     prog = "flexrig"
-    usage_errors: tuple = ()
+    from firmware_model.errors import FlexrigError  # (the project's one exception tree: one sentence each)
+
     try:
         import logging
 
         # python-can reports optional-backend import problems as warnings; our own error line says it.
         logging.getLogger("can").setLevel(logging.ERROR)
-        usage_errors = _usage_errors()
         a = build_parser().parse_args(argv)
         prog = f"flexrig {a.command}"
         return a.func(a)
@@ -676,9 +647,9 @@ def main(argv: list[str] | None = None) -> int:
         stop = e if isinstance(e, Interrupted) else Interrupted(signal.SIGINT)
         print(("\n" if _partial_line[0] else "") + f"{prog}: interrupted by {signal.Signals(stop.signum).name}", file=sys.stderr)
         return stop.exit_code
-    except usage_errors as e:
+    except FlexrigError as e:
         print(("\n" if _partial_line[0] else "") + f"{prog}: error: {e}", file=sys.stderr)
-        return EXIT_USAGE
+        return e.exit_code
     except MemoryError:
         print(f"{prog}: error: not enough memory for this run (a shorter duration, a lower rate or fewer cases needs less)", file=sys.stderr)
         return EXIT_USAGE

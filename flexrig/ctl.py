@@ -9,11 +9,11 @@ from dataclasses import replace
 import can
 
 from firmware_model import Channel, Gains, Limits
+from firmware_model.errors import NoAnswer
 from hal.bus import Port
 from hal.codec import Codec
 
 from .errors import UsageError
-from .rigfile import kf_signals
 
 STATUS = ("FwStatus", "FwSetpoint", "FwTelemetry", "FwAccum", "FwZero")
 
@@ -24,7 +24,7 @@ def request_code(codec: Codec, kind: str) -> int:
     return next(int(k) for k, v in choices.items() if str(v).lower() == kind)
 
 
-class CtlTimeout(Exception):
+class CtlTimeout(NoAnswer):
     pass
 
 
@@ -33,7 +33,7 @@ def check_gains(codec: Codec, kp: float, kv: float, kf: list[float], channels: t
     the firmware's own rule (Firmware.handle builds a Gains of its channels with these kf; without
     the rig file the channels' kinds are unknown, and kf's rule does not depend on them), then
     each value against its signal's DBC range (hal.codec.SignalRangeError)."""
-    slots = kf_signals(codec)
+    slots = codec.numbered("Kf")
     if len(kf) > len(slots):
         raise UsageError(f"the CAN frames carry at most {len(slots)} channel gains ({', '.join('.'.join(x) for x in slots)}); --kf given {len(kf)} times")
     if channels is not None and len(kf) != len(channels):
@@ -91,11 +91,15 @@ class Operator:
         afresh, so the first may repeat the last one the firmware saw (dropped as a repeat);
         the second then passes, and taking the same gains twice changes nothing."""
         self._pump(lambda n, v: n == "FwStatus", timeout_s)  # the firmware is there
-        rest = list(kf[1:]) + [0.0] * (2 - len(kf[1:]))
+        by_message: dict[str, dict[str, float]] = {"GainConfig": {"Kp": kp, "Kv": kv}}
+        for i, (message, signal) in enumerate(self.codec.numbered("Kf")):  # each channel's gain where the DBC puts it (0: no channel)
+            by_message.setdefault(message, {})[signal] = kf[i] if i < len(kf) else 0.0
+        commit = by_message.pop("GainConfig")
+        for name, values in by_message.items():  # the staged ones first, then the commit
+            for _ in range(2):
+                self.port.send(name, values)
         for _ in range(2):
-            self.port.send("GainConfigKf", {"Kf1": rest[0], "Kf2": rest[1]})
-        for _ in range(2):
-            self.port.send("GainConfig", {"Kp": kp, "Kv": kv, "Kf0": kf[0] if kf else 0.0})
+            self.port.send("GainConfig", commit)
         seen = [0]
         self._pump(lambda n, v: n == "FwStatus" and (seen.__setitem__(0, seen[0] + 1) or seen[0] >= 2), timeout_s)
         return self.status(timeout_s)
@@ -131,13 +135,19 @@ class Operator:
         return self.status(timeout_s)
 
     def describe_result(self, latest: dict[str, dict]) -> str:
-        return describe(self.codec, latest).get("ConfigResult", "")
+        return status_fields(self.codec, latest).get("ConfigResult", "")
 
     def close(self) -> None:
         self.port.close()
 
+    def __enter__(self) -> "Operator":
+        return self
 
-def describe(codec: Codec, latest: dict[str, dict]) -> dict:
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def status_fields(codec: Codec, latest: dict[str, dict]) -> dict:
     """Status frames as a flat dict with the DBC's value-table names."""
     out: dict = {}
     for name in STATUS:

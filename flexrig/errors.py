@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import signal
 
+from firmware_model.errors import ConfigurationError
 
-class UsageError(Exception):
+
+class UsageError(ConfigurationError):
     """A command-line value, path or combination is wrong; the message is one sentence."""
 
 

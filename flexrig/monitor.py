@@ -127,7 +127,7 @@ class Monitor:
         lines = ["no FwStatus heard yet" if st is None else
                  f"firmware {self.state_names.get(int(st['FwState']), st['FwState'])}  faults {'|'.join(self.faults(int(st['FaultFlags']))) or 'NONE'}"]
         if self.driver is not None:
-            lines += [f"{name}: {self.driver.describe(name, self.latest[name])}" for name in self.driver.feedback
+            lines += [f"{name}: {self.driver.describe_feedback(name, self.latest[name])}" for name in self.driver.feedback
                       if name in self.latest and name != self.driver.joint_message]
         drops = self.drops()
         rates = "  ".join(f"{n} {r:.0f} Hz" for n, r in sorted(self.rates().items()) if r > 0)

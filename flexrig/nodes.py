@@ -13,11 +13,9 @@ import math
 import signal
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import can
-import numpy as np
 
 from firmware_model import Fault, Loop, RealTimeClock, SimulatedClock, State
 from firmware_model.telemetry import TelemetryStream
@@ -26,7 +24,7 @@ from sim_plant.metrics import KEYS
 from sim_plant.observers import RegulationObserver
 
 from .outputs import writing
-from .realtime import describe as describe_privileges
+from .realtime import describe_privileges
 from .realtime import freeze_heap, realtime_privileges
 from .rigfile import Rig
 from .simrun import frame_counts, make_firmware, make_rig, rig_node
@@ -54,7 +52,7 @@ def _port(bus: can.BusABC, rig: Rig, node: str, log: str | None, threaded: bool,
           log_split: tuple[int, float] = (0, 0.0)) -> Port:
     codec = rig.codec()
     logger = open_logger(log, *log_split) if log else None
-    return Port(bus, codec, codec.messages_for(node) | set(also), logger, threaded=threaded, channel_name=log_channel(bus))
+    return Port(bus, codec, codec.messages_for(node) | set(also), logger, threaded=threaded, channel_name=log_channel(bus), owns_logger=True)
 
 
 def log_channel(bus: can.BusABC) -> str:
@@ -137,7 +135,7 @@ def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: flo
         loop.run(until=done)
     finally:
         hw.driver.safe_stop(port, clock.now() if not realtime else None)
-        port.close(stop_logger=True)
+        port.close()
         stop.restore()
         if stream is not None:
             stream.close()
@@ -191,7 +189,7 @@ def _rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | 
         loop.run(until=finished)
         node.finish()
     finally:
-        port.close(stop_logger=True)
+        port.close()
         stop.restore()
     out = observer.result() or {k: None for k in KEYS}
     out.update(steps=int(node.k), final_theta_rad=float(node.plant.theta), driver_status=int(node.driver.status))
@@ -266,7 +264,7 @@ def dry_run(rig: Rig, bus: can.BusABC, listen_s: float, log: str | None = None) 
         return ok, {"ok": ok, "listened_s": round(t_end, 3), "driver": drv.name, "driver_problem": problem, "messages": rows, "configure": setup,
                     "survey": survey, "frames_sent": port.sent, "text": "\n".join(lines)}
     finally:
-        port.close(stop_logger=True)
+        port.close()
 
 
 def feed_status(cycle_s: float | None, count: int, first_s: float, last_s: float, now_s: float) -> tuple[str, float | None, float]:
@@ -291,5 +289,5 @@ def _num(v) -> str:
 
 def _describe(drv, name: str, values: dict) -> str:
     if name in drv.feedback:
-        return drv.describe(name, values)
+        return drv.describe_feedback(name, values)
     return "  ".join(f"{k} {v:g}" if isinstance(v, (int, float)) else f"{k} {v}" for k, v in values.items() if k not in ("CRC", "AliveCounter"))

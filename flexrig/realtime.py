@@ -67,7 +67,7 @@ def realtime_privileges(disable_gc: bool = False):
             libc.munlockall()
 
 
-def describe(got: dict) -> str:
+def describe_privileges(got: dict) -> str:
     yes = lambda k: "on" if got[k] else "refused"  # noqa: E731
     return (f"SCHED_FIFO {yes('sched_fifo')}, mlockall {yes('mlockall')}, GIL switch interval {got['gil_switch_interval_s'] * 1e6:.0f} us, "
             f"start-up heap frozen, collector {'off' if got['gc_disabled'] else 'on'}")

@@ -9,20 +9,21 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 from firmware_model import Channel, ConfigError, FirmwareConfig, Gains, Limits
+from firmware_model.errors import ConfigurationError
 from hal.drivers import PROFILES, DriverSetup, DriverSetupError, Mounting, codec_for
 from hal.drivers.cia402 import Cia402Config, Cia402ConfigError
 from hal.drivers.odrive_config import ODriveConfig, ODriveConfigError
-from hal.ports import ChannelSource
+from hal.samples import ChannelSource
+from rig import AccelConfig, DriverConfig, GaugeConfig
 from sim_plant import BeamParams, ModelConfig, ParameterError
 from sim_plant.params import check_count, check_positive
-from rig import AccelConfig, DriverConfig, GaugeConfig
 
 MAX_RIG_FILE_BYTES = 1 << 20  # a rig file is a few kB; this bounds what a wrong path (/dev/zero) can cost
 RUN_MODES = ("lockstep", "realtime")
 MAX_TICKS = 10_000_000  # a simulation keeps every tick (about 1 kB each: 10 GB); 2.8 h at 1 kHz
 
 
-class RigFileError(ValueError):
+class RigFileError(ConfigurationError):
     """The rig file is unreadable or invalid; one line naming where."""
 
 
@@ -74,6 +75,20 @@ class Rig:
     accelerometer: AccelConfig = AccelConfig()
     bus: BusConfig = BusConfig()
     source: str = "<defaults>"
+
+    def __post_init__(self) -> None:
+        # The loop rate has one home, [run].rate_hz: the firmware runs at it (FirmwareConfig carries
+        # the rate it is built for, so it is derived here, never set twice by hand).
+        if self.firmware.rate_hz != self.run.rate_hz:
+            try:
+                object.__setattr__(self, "firmware", replace(self.firmware, rate_hz=self.run.rate_hz))
+            except ConfigError as e:
+                raise RigFileError(f"{self.source} [run]: {e}") from None
+
+    @property
+    def profile(self):
+        """The driver profile's class (hal.drivers.PROFILES: one look-up, here)."""
+        return PROFILES[self.driver.profile]
 
     def driver_setup(self) -> DriverSetup:
         d = self.driver
@@ -295,7 +310,7 @@ def rig_from_dict(data: dict, source: str = "<dict>", deploy: bool = False) -> R
         plant=plant,
         model=_table(ModelConfig, data.get("model", {}), f"{source} [model]"),
         run=run,
-        firmware=_firmware(data.get("firmware", {}), run.rate_hz, f"{source} [firmware]", limit_required=deploy and driver.profile != "flexrig"),
+        firmware=_firmware(data.get("firmware", {}), run.rate_hz, f"{source} [firmware]", limit_required=deploy and driver.profile != "flexrig"),  # (at [run].rate_hz)
         driver=driver,
         mounting=mounting,
         strain_gauges=Rig.strain_gauges if gauges is None else _table_array(GaugeConfig, gauges, f"{source} [[strain_gauges]]"),
@@ -312,7 +327,7 @@ def validate(rig: Rig) -> Rig:
     s = rig.source
     try:
         codec = rig.codec()  # the profile's own checks: its IDs beside flexrig's, its mounting
-        PROFILES[rig.driver.profile].check_setup(rig.driver_setup())  # the values it needs to arm
+        rig.profile.check_setup(rig.driver_setup())  # the values it needs to arm
     except DriverSetupError as e:
         raise RigFileError(f"{s} [driver]: {e}") from None
     check_signal_ranges(rig, codec)
@@ -322,7 +337,7 @@ def validate(rig: Rig) -> Rig:
     for i, g in enumerate(rig.strain_gauges):
         if not g.location_m < rig.plant.length_m:
             raise RigFileError(f"{s} [[strain_gauges]][{i}].location_m must be in [0, L = {rig.plant.length_m}) m, got {g.location_m!r}")
-    gains = kf_signals(codec)
+    gains = codec.numbered("Kf")
     if len(rig.firmware.gains.channels) > len(gains):
         raise RigFileError(f"{s} [firmware]: the CAN rig carries at most {len(gains)} channel gains "
                            f"({', '.join('.'.join(g) for g in gains)}), {len(rig.firmware.gains.channels)} channels given")
@@ -340,11 +355,6 @@ def check_run_length(rig: Rig) -> Rig:
     return rig
 
 
-def kf_signals(codec) -> list[tuple[str, str]]:
-    """(message, signal) of each channel's gain in the DBC, in channel order (Kf0, Kf1, ...)."""
-    found = [(m.name, sig.name) for m in codec.db.messages for sig in m.signals if sig.name[:2] == "Kf" and sig.name[2:].isdigit()]
-    return sorted(found, key=lambda ms: int(ms[1][2:]))
-
 
 def check_signal_ranges(rig: Rig, codec) -> None:
     """Every value the firmware may send or report must fit its signal (encode refuses what does
@@ -352,7 +362,7 @@ def check_signal_ranges(rig: Rig, codec) -> None:
     HubAngleFw, and, with the flexrig driver, its angle and velocity MotorFeedback's."""
     fw, s = rig.firmware, rig.source
     lim = fw.limits.torque_limit_nm
-    drv = PROFILES[rig.driver.profile]
+    drv = rig.profile
     fits = []
     if lim is not None:
         carried = abs(rig.mounting.motor_torque_nm(lim)) if drv.motor_side else lim
@@ -377,7 +387,3 @@ def check_signal_ranges(rig: Rig, codec) -> None:
             raise RigFileError(f"{s} [firmware]: torque_limit_nm = {lim:g} ({v:g} N m at the motor) does not fit {what}, "
                                f"whose range is [{a:g}, {b:g}] N m")
 
-
-def with_overrides(rig: Rig, **fw) -> Rig:
-    """The rig with firmware fields replaced (used by command-line options)."""
-    return replace(rig, firmware=replace(rig.firmware, **fw))

@@ -11,13 +11,11 @@ from pathlib import Path
 from typing import Callable
 
 import can
-import numpy as np
 
 from firmware_model import Firmware, Loop, SimulatedClock
 from firmware_model.telemetry import TelemetryStream
 from hal.bus import Port, open_logger
 from hal.codec import Codec, E2EReceiver
-from hal.drivers import profile_class
 from hal.firmware_io import FirmwareBus
 from hal.lockstep_bus import LockstepBus
 from rig import RigNode
@@ -27,7 +25,7 @@ from sim_plant.metrics import KEYS
 from sim_plant.observers import History, RegulationObserver
 from sim_plant.trajectory import Trajectory
 
-from .rigfile import Rig, RigFileError
+from .rigfile import Rig
 
 
 def make_model(rig: Rig):
@@ -42,11 +40,11 @@ def make_rig(port: Port, rig: Rig, injections: tuple = (), pace_s: float | None 
 
 def rig_node(rig: Rig) -> str:
     """The DBC node name of the simulated driver (the rig process listens as it)."""
-    return profile_class(rig.driver.profile).device_node
+    return rig.profile.device_node
 
 
 def make_driver_profile(rig: Rig, codec: Codec):
-    return profile_class(rig.driver.profile)(rig.driver_setup(), rig.firmware.limits.torque_limit_nm, codec)
+    return rig.profile(rig.driver_setup(), rig.firmware.limits.torque_limit_nm, codec)
 
 
 def make_firmware(port: Port, rig: Rig, engine: str = "python", start: bool = True,
@@ -79,16 +77,13 @@ class SendOnlyPort:
         self.sent = self.send_errors = 0
 
     def send(self, name: str, values: dict, t: float, repeat: int = 1) -> None:
-        bus = self.factory()
-        port = Port(bus, self.codec, set(), self.logger, channel_name="can0", log_received=False)
-        try:
-            for _ in range(repeat):
-                port.send(name, values, t)
-        finally:
-            self.sent += port.sent
-            self.send_errors += port.send_errors
-            port.close()
-            bus.shutdown()
+        with self.factory() as bus, Port(bus, self.codec, set(), self.logger, channel_name="can0", log_received=False) as port:
+            try:
+                for _ in range(repeat):
+                    port.send(name, values, t)
+            finally:
+                self.sent += port.sent
+                self.send_errors += port.send_errors
 
     def close(self) -> None:
         pass
@@ -282,7 +277,7 @@ def frame_counts(ports: dict) -> dict:
             dropped[k] = dropped.get(k, 0) + v
     return {"frames_sent": sent, "frames_received": received, "frames_dropped": sum(dropped.values()),
             "frames_dropped_by_reason": dropped, "frames_lost": sum(p.rx.stats.lost for p in ports.values()),
-            "send_errors": sum(p.send_errors for p in ports.values())}
+            "send_errors": sum(p.send_errors for p in ports.values()), "receive_errors": sum(getattr(p, "recv_errors", 0) for p in ports.values())}
 
 
 def summary(run: "EmbeddedRun", rate_hz: float, extra: dict) -> dict:
@@ -303,7 +298,7 @@ def sim_summary(run: EmbeddedRun, rig: Rig, injections: tuple, out: Path, engine
 
     summ = summary(run, rig.run.rate_hz, frame_counts(run.ports))
     driver = run.loop.hardware.driver
-    load = bus_load(run.ports["firmware"].codec, rig.bus.bitrate, exclude=profile_class(rig.driver.profile).replaces,
+    load = bus_load(run.ports["firmware"].codec, rig.bus.bitrate, exclude=rig.profile.replaces,
                     cycles=driver.cycle_overrides(), frames=driver.bus_frames())
     fw = run.firmware
     summ.update(faults={"injected": [i.as_dict() for i in injections], "detected": run.timeline.report(fw.running_since),

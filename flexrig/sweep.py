@@ -15,6 +15,7 @@ from typing import Callable
 import numpy as np
 
 from firmware_model import Channel
+from firmware_model.errors import ConfigurationError
 from sim_plant import BeamParams
 from sim_plant.sweep import Case, run_batch
 
@@ -31,7 +32,7 @@ MAX_CASES = 10_000_000  # a grid's product or --random N: each case costs memory
 DASK_CONNECT_S = 5.0  # a reachable scheduler answers in milliseconds; distributed's default waits 30 s
 
 
-class SweepError(ValueError):
+class SweepError(ConfigurationError):
     pass
 
 

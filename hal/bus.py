@@ -14,10 +14,12 @@ from typing import Callable
 import can
 import can.cli
 
+from firmware_model import errors
+
 from .codec import Codec, Drop, E2EReceiver
 
 
-class BusError(Exception):
+class BusError(errors.BusError):
     """The bus could not be opened; one-line message."""
 
 
@@ -107,7 +109,8 @@ class Port:
     (deterministic lockstep)."""
 
     def __init__(self, bus: can.BusABC, codec: Codec, accept: set[str] | None = None, logger: can.Listener | None = None,
-                 threaded: bool = False, channel_name: str | None = None, log_received: bool = True, send_retries: int = 2):
+                 threaded: bool = False, channel_name: str | None = None, log_received: bool = True, send_retries: int = 2,
+                 owns_logger: bool = False):
         self.bus = bus
         self.codec = codec
         self.rx = E2EReceiver(codec, accept)
@@ -118,6 +121,7 @@ class Port:
         self.send_errors = 0  # failed attempts (each retry counts)
         self.recv_errors = 0
         self.send_retries = send_retries
+        self.owns_logger = owns_logger  # close() stops the logger too (a process's own log; a shared one is its owner's)
         self._pending: list[can.Message] = []
         self.taps: dict[int, Callable[[int, bytearray, float], None]] = {}  # ID -> handler of raw frames outside the DBC (CANopen)
         self.tapped = 0
@@ -243,13 +247,21 @@ class Port:
         self._pending.append(m)
         return True
 
-    def close(self, stop_logger: bool = False) -> None:
-        """Stop receiving; with stop_logger, also flush and close the logger this port owns."""
+    def close(self, stop_logger: bool | None = None) -> None:
+        """Stop receiving; with stop_logger (default: owns_logger), also flush and close the
+        logger.  Idempotent, as python-can's shutdown() is."""
         if self._notifier is not None:
             self._notifier.stop()
             self._notifier = None
-        if stop_logger and self.logger is not None:
+        if (self.owns_logger if stop_logger is None else stop_logger) and self.logger is not None:
             self.logger.stop()
+            self.logger = None
+
+    def __enter__(self) -> "Port":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 class Schedule:

@@ -4,15 +4,14 @@ Everything numeric about a frame (ID, length, scaling, range, cycle time, E2E da
 the DBC; Python code only names messages and signals."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
 
 import cantools
 
-
 from dbc import DBC_DIR
+from firmware_model.errors import ProtocolError
 
 DEFAULT_DBC = DBC_DIR / "flexrig.dbc"
 COUNTER = "AliveCounter"
@@ -65,7 +64,7 @@ class Drop(Enum):
     ERROR_FRAME = "error_frame"  # the controller's error frame (its ID carries error classes, not a message)
 
 
-class CodecError(ValueError):
+class CodecError(ProtocolError):
     """The DBC files cannot be combined (an ID or a name used twice); one line naming both."""
 
 
@@ -166,6 +165,13 @@ class Codec:
             elif node not in m.senders:
                 out.add(m.name)
         return out
+
+    def numbered(self, prefix: str, message: str | None = None) -> list[tuple[str, str]]:
+        """(message, signal) of the signals named prefix0, prefix1, ... (one per channel: Kf,
+        Accum, ZeroOffset), in number order; of one message, or of the whole DBC."""
+        msgs = [self.by_name[message].message] if message else self.db.messages
+        found = [(m.name, sig.name) for m in msgs for sig in m.signals if sig.name.startswith(prefix) and sig.name[len(prefix):].isdigit()]
+        return sorted(found, key=lambda ms: int(ms[1][len(prefix):]))
 
     def spec(self, name: str) -> MessageSpec:
         return self.by_name[name]

@@ -11,7 +11,7 @@ from firmware_model import Command, CommandResult, Inputs, Request, Status
 
 from .bus import Port, Schedule
 from .drivers import DriverProfile, DriverSetup, FlexrigDriver
-from .ports import ChannelSource, SensorPort
+from .samples import ChannelSource, LatestSample
 
 STATUS_MESSAGES = ["FwStatus", "FwSetpoint", "FwTelemetry", "FwAccum", "FwZero"]  # a tick's FwTelemetry comes last but FwAccum (and the slow FwZero): the live view takes a row on it
 
@@ -24,9 +24,13 @@ class FirmwareBus:
         self.handle = handle
         self.status = status
         self.driver = driver or FlexrigDriver(DriverSetup(), None, port.codec)
-        self.sensors: dict[str, SensorPort] = {n: SensorPort() for n in ("StrainSample", "TipAccel")}
+        self.sensors: dict[str, LatestSample] = {n: LatestSample() for n in ("StrainSample", "TipAccel")}
         self.schedule = Schedule(port.codec, STATUS_MESSAGES)
-        self._staged_kf: tuple[float, float] = (math.nan, math.nan)
+        codec = port.codec
+        self._committed_kf = [sig for m, sig in codec.numbered("Kf", "GainConfig")]  # the commit carries these channels' gains
+        self._staged_signals = [sig for m, sig in codec.numbered("Kf", "GainConfigKf")]  # the staging message, the rest
+        self._staged_kf: tuple[float, ...] = (math.nan,) * len(self._staged_signals)
+        self.slots = {m: [sig for _, sig in codec.numbered(p, m)] for m, p in (("FwAccum", "Accum"), ("FwZero", "ZeroOffset"))}
         # OperatorCommand.Request's value table: code -> request kind ('none' is a no-op: an echo ping)
         choices = port.codec.spec("OperatorCommand").message.get_signal_by_name("Request").choices
         self.request_kinds = {int(k): str(v).lower() for k, v in choices.items()}
@@ -86,10 +90,10 @@ class FirmwareBus:
                 if kind == "reset" and res is CommandResult.ACCEPTED:
                     self.driver.clear_errors(self.port, t)
         elif name == "GainConfigKf":
-            self._staged_kf = (float(v["Kf1"]), float(v["Kf2"]))
+            self._staged_kf = tuple(float(v[sig]) for sig in self._staged_signals)
         elif name == "GainConfig":
             n = len(self.channels)
-            carried = (float(v["Kf0"]),) + self._staged_kf
+            carried = tuple(float(v[sig]) for sig in self._committed_kf) + self._staged_kf
             # a gain for a channel the rig has not fitted is a wrong request, never silently dropped:
             # the whole set then goes to the firmware, which rejects it for its length
             kf = carried if any(k == k and k != 0.0 for k in carried[n:]) else carried[:n]
@@ -103,24 +107,28 @@ class FirmwareBus:
         if due:
             st = self.status()
             for name in due:
-                values = status_values(name, st)
+                values = status_values(name, st, self.slots)
                 if name == "FwTelemetry":
                     values["OpCounterEcho"] = self.op_counter_echo
                 self.port.send(name, values, t, mark_out_of_range=True)
 
 
-def status_values(name: str, st: Status) -> dict[str, float]:
-    """The status frame's signals.  A value that does not exist (NaN) or does not fit goes out as
-    the signal's NOT_AVAILABLE / OUT_OF_RANGE entry (Port.send with mark_out_of_range)."""
+def status_values(name: str, st: Status, slots: dict[str, list[str]]) -> dict[str, float]:
+    """The status frame's signals.  A value that does not exist (NaN: a channel not fitted, no
+    law this tick) or does not fit goes out as the signal's NOT_AVAILABLE / OUT_OF_RANGE entry
+    (Port.send with mark_out_of_range).  slots: each per-channel message's signals (the DBC's)."""
     if name == "FwStatus":
         return {"FwState": int(st.state), "FaultFlags": int(st.faults), "ConfigResult": int(st.last_result),
                 "ActiveChannels": st.active_channels, "OverrunCount": min(st.overruns, 255), "HubAngleFw": st.theta_rad}
     if name == "FwTelemetry":
         return {"TorqueFw": st.tau_nm, "LyapunovCtrl": st.v_ctrl, "DtMargin": st.dt_margin}
-    if name == "FwZero":
-        off = list(st.zero_offsets[:3]) + [math.nan] * (3 - min(3, len(st.zero_offsets)))
-        return {"ZeroState": int(st.zero_state), **{f"ZeroOffset{i}": o for i, o in enumerate(off)}}
     if name == "FwSetpoint":
         return {"SetpointFw": st.setpoint_rad}
-    acc = list(st.integrals[:3]) + [math.nan] * (3 - min(3, len(st.integrals)))  # a channel not fitted: not available
-    return {f"Accum{i}": a for i, a in enumerate(acc)}
+    if name == "FwZero":
+        return {"ZeroState": int(st.zero_state), **per_channel(slots[name], st.zero_offsets)}
+    return per_channel(slots[name], st.integrals)
+
+
+def per_channel(signals: list[str], values: tuple[float, ...]) -> dict[str, float]:
+    """values[i] into signals[i], NaN (not available) where the rig has no channel i."""
+    return {sig: values[i] if i < len(values) else math.nan for i, sig in enumerate(signals)}

@@ -8,6 +8,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from firmware_model.errors import ConfigurationError
+
 JOINT = "joint"  # stands for the driver profile's joint-feedback message (MotorFeedback, Get_Encoder_Estimates, ...)
 
 # kind: (what it does, effect, the device message it acts on (None: every rig frame or the bus))
@@ -29,7 +31,7 @@ DELAY_TICKS = 5
 FLOOD_PER_TICK = 20
 
 
-class InjectionError(ValueError):
+class InjectionError(ConfigurationError):
     pass
 
 

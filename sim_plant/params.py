@@ -4,8 +4,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+from firmware_model.errors import ConfigurationError
 
-class ParameterError(ValueError):
+
+class ParameterError(ConfigurationError):
     """A physical or model parameter is out of its admissible range (one-line message)."""
 
 

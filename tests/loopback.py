@@ -3,7 +3,7 @@ quantization and clipping of the schema as sensor and actuator models for fast s
 from __future__ import annotations
 
 from hal.codec import Codec, E2EReceiver
-from hal.ports import ChannelSource
+from hal.samples import ChannelSource
 
 
 class CodecLoopback:

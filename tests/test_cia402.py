@@ -13,7 +13,7 @@ import can
 import numpy as np
 import pytest
 
-from firmware_model import Fault, Loop, Request, State
+from firmware_model import Fault, Request, State
 from flexrig.nodes import dry_run
 from flexrig.rigfile import RigFileError, load_rig, rig_from_dict
 from flexrig.simrun import Lockstep, make_firmware, make_rig, run_embedded

@@ -63,7 +63,7 @@ class Cia402Like(DriverProfile):
     def problem(self, t):
         return "" if self.sensors["TxPDO1"].updates else "no TxPDO1"
 
-    def describe(self, name, v):
+    def describe_feedback(self, name, v):
         return f"statusword {int(v['Statusword']):#06x}"
 
 

@@ -3,8 +3,6 @@ own telemetry to the DBC's resolution, with either driver profile; it never send
 command writes its CSV and PNG headless."""
 import csv
 import json
-import subprocess
-import sys
 import threading
 import uuid
 from pathlib import Path

@@ -6,7 +6,7 @@ import os
 import sys
 import threading
 
-from flexrig.realtime import SWITCH_INTERVAL_S, describe, realtime_privileges
+from flexrig.realtime import SWITCH_INTERVAL_S, describe_privileges, realtime_privileges
 
 
 def test_privileges_are_taken_inherited_and_restored():
@@ -22,7 +22,7 @@ def test_privileges_are_taken_inherited_and_restored():
             assert os.sched_getscheduler(0) == os.SCHED_FIFO
             assert seen["policy"] == os.SCHED_FIFO  # the thread inherited it: no priority inversion on the GIL
         else:  # refused (no privilege): nothing changed, and the report says so
-            assert os.sched_getscheduler(0) == policy and "SCHED_FIFO refused" in describe(got)
+            assert os.sched_getscheduler(0) == policy and "SCHED_FIFO refused" in describe_privileges(got)
     assert os.sched_getscheduler(0) == policy
     assert abs(sys.getswitchinterval() - interval) < 1e-9
     assert gc.isenabled() and gc.get_freeze_count() == 0
@@ -30,5 +30,5 @@ def test_privileges_are_taken_inherited_and_restored():
 
 def test_the_collector_stays_on_by_default():
     with realtime_privileges() as got:
-        assert gc.isenabled() and not got["gc_disabled"] and "collector on" in describe(got)
+        assert gc.isenabled() and not got["gc_disabled"] and "collector on" in describe_privileges(got)
     assert gc.isenabled()

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from firmware_model import Channel, CommandResult, Fault, FirmwareConfig, Gains, Limits, State
+from firmware_model import CommandResult, Fault, FirmwareConfig, State
 from firmware_model.zeroing import ZeroState
 from flexrig.rigfile import load_rig, rig_from_dict
 from flexrig.simrun import run_embedded
@@ -182,7 +182,7 @@ def test_ctl_zero_asks_for_a_tare_and_reports_its_outcome():
     microstrain): ACCEPTED, then FwZero shows the window running and then ZEROED."""
     import threading
 
-    from flexrig.ctl import Operator, describe
+    from flexrig.ctl import Operator, status_fields
 
     b = Bench()
     stop = threading.Event()
@@ -195,7 +195,7 @@ def test_ctl_zero_asks_for_a_tare_and_reports_its_outcome():
     th.start()
     try:
         op = Operator(b.buses[2])  # the operator's bus (the bench's own operator port is not read here)
-        st = describe(op.codec, op.zero(timeout_s=10.0))
+        st = status_fields(op.codec, op.zero(timeout_s=10.0))
         assert st["ConfigResult"] == "ACCEPTED" and st["ZeroState"] == "ZEROED"
         assert st["ZeroOffset0"] == pytest.approx(40.0 * USTRAIN, abs=1e-4)
     finally:

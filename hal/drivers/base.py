@@ -16,15 +16,16 @@ from pathlib import Path
 from typing import NamedTuple
 
 from firmware_model import State
+from firmware_model.errors import ConfigurationError
 
 from ..bus import Port
 from ..codec import Codec
-from ..ports import SensorPort
+from ..samples import LatestSample
 
 TWO_PI = 2.0 * math.pi
 
 
-class DriverSetupError(ValueError):
+class DriverSetupError(ConfigurationError):
     """The driver setup is invalid (a mounting value, a node ID); one line naming it."""
 
 
@@ -119,7 +120,7 @@ class DriverProfile(ABC):
         self.codec = codec  # the node's codec (flexrig.dbc plus the profile's DBC)
         self.mounting = setup.mounting
         self.torque_limit_nm = torque_limit_nm
-        self.sensors = {n: SensorPort() for n in self.feedback}
+        self.sensors = {n: LatestSample() for n in self.feedback}
 
     @staticmethod
     def dbc(setup: DriverSetup) -> tuple[tuple[Path, int], ...]:
@@ -167,7 +168,7 @@ class DriverProfile(ABC):
         """What would keep the driver from running now, in words ('' if nothing)."""
 
     @abstractmethod
-    def describe(self, name: str, values: dict) -> str:
+    def describe_feedback(self, name: str, values: dict) -> str:
         """One line of a feedback message in firmware units (for the dry run)."""
 
     def start(self, port: Port, t: float, serve=None) -> None:

@@ -79,11 +79,11 @@ from pathlib import Path
 
 import canopen
 from canopen.emcy import EmcyError
-from canopen.nmt import NMT_STATES
 from canopen.profiles.p402 import BaseNode402, OperationMode, State402
 
 from dbc import DBC_DIR
 from firmware_model import State
+from firmware_model.errors import ConfigurationError, Refused
 
 from ..bus import Port
 from ..canopen_bus import PortNetwork
@@ -159,7 +159,7 @@ def cob_ids(node: int) -> dict[int, str]:
     return ids
 
 
-class Cia402ConfigError(ValueError):
+class Cia402ConfigError(ConfigurationError):
     """The EDS/DCF or a CiA 402 setting is unusable; one line naming it."""
 
 
@@ -238,7 +238,7 @@ def units_from(read) -> Units:
     return Units(rated / 1000.0, float(gear / feed), float(enc))
 
 
-class BringUpError(Exception):
+class BringUpError(Refused):
     """A bring-up step failed; the message names the step and what the drive said."""
 
 
@@ -615,7 +615,7 @@ class Cia402Driver(DriverProfile):
             pass
 
     # ---- words --------------------------------------------------------------------------------
-    def describe(self, name: str, v: dict) -> str:
+    def describe_feedback(self, name: str, v: dict) -> str:
         m, k = self.mounting, self.units.turns_per_unit
         if name == "TPDO1":
             sw = int(v.get(STATUSWORD, 0))

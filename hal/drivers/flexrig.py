@@ -56,5 +56,5 @@ class FlexrigDriver(DriverProfile):
             return ""
         return f"hub driver reports {self.status_names[st]}" if st in self.status_names else f"hub driver reports DriverStatus {st}, which its DBC does not define"
 
-    def describe(self, name: str, v: dict) -> str:
+    def describe_feedback(self, name: str, v: dict) -> str:
         return f"theta {v['EncoderAngle']:+.4f} rad  thetadot {v['HubVelocity']:+.3f} rad/s  status {int(v['DriverStatus'])}"

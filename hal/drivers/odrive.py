@@ -25,7 +25,6 @@ A Heartbeat value outside its DBC value table (an Axis_State or Procedure_Result
 does not have) is a driver fault, not a healthy driver."""
 from __future__ import annotations
 
-import math
 from collections import deque
 
 from dbc import DBC_DIR
@@ -284,7 +283,7 @@ class ODriveDriver(DriverProfile):
             self._release(port, t)
 
     # ---- words -------------------------------------------------------------------------------
-    def describe(self, name: str, v: dict) -> str:
+    def describe_feedback(self, name: str, v: dict) -> str:
         m = self.mounting
         if name == "Heartbeat":
             st = int(v["Axis_State"])

@@ -22,10 +22,12 @@ import math
 from dataclasses import dataclass
 from types import MappingProxyType
 
+from firmware_model.errors import ConfigurationError
+
 FIRMWARE_VERSIONS = ("0.5", "0.6")
 
 
-class ODriveConfigError(ValueError):
+class ODriveConfigError(ConfigurationError):
     """A declared ODrive property is unknown or its value is invalid; one line naming it."""
 
 

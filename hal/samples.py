@@ -1,4 +1,4 @@
-"""Typed sensor ports: the latest value with the loop time at which it was first seen."""
+"""A device's latest sample, with the loop time at which it was first seen, and where a channel's f comes from."""
 from __future__ import annotations
 
 import math
@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 
 @dataclass
-class SensorPort:
+class LatestSample:
     """Latest sample of one device.  Ages are measured on the loop's clock, to the tick: a value
     first seen at the read of tick j has age (k - j) * period at tick k."""
 
