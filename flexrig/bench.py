@@ -3,12 +3,12 @@ same run.  Medians and percentiles, never single samples.  `--quick` shortens ev
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 import os
 import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 
 import can
 import numpy as np
@@ -20,8 +20,8 @@ from hal.codec import Codec
 from hal.lockstep_bus import LockstepBus
 from sim_plant import build_model
 from sim_plant.direct import run_direct
-from sim_plant.zoh import IvpPlant, ZohPlant
 from sim_plant.sweep import Case, run_batch
+from sim_plant.zoh import IvpPlant, ZohPlant
 
 from .realtime import realtime_privileges
 from .rigfile import load_rig
@@ -441,6 +441,60 @@ def bench_rss(seconds: float) -> dict:
     return {"sim_peak_rss_mb": sim, "sim_baseline_rss_mb": base}
 
 
+def bench_soak(short_s: float, long_s: float) -> dict:
+    """Memory over hours: each process's peak RSS after a short and a long run (simulated time),
+    as MB per simulated hour, for `flexrig sim` and for the rig and firmware processes in
+    lockstep over the bus (python-can-remote on 127.0.0.1).  The short run's peak holds what does
+    not grow (imports, buffers filled once: the loop's timing window, the plot trace)."""
+    out = {}
+    with tempfile.TemporaryDirectory() as d:
+        sim = {}
+        for s in (short_s, long_s):
+            r = subprocess.run([sys.executable, "-m", "flexrig", "sim", "--duration", str(s), "--json", "--out", f"{d}/sim{s:g}"],
+                               check=True, capture_output=True, text=True)
+            sim[s] = json.loads(r.stdout)["peak_rss_mb"]
+        procs = {s: _lockstep_processes(s, d) for s in (short_s, long_s)}
+    hours = (long_s - short_s) / 3600.0
+    out.update(soak_short_s=short_s, soak_long_s=long_s, soak_sim_rss_mb=[sim[short_s], sim[long_s]],
+               soak_sim_mb_per_hour=(sim[long_s] - sim[short_s]) / hours)
+    for who in ("rig", "firmware"):
+        a, b = procs[short_s][who], procs[long_s][who]
+        out.update({f"soak_{who}_rss_mb": [a, b], f"soak_{who}_mb_per_hour": (b - a) / hours})
+    return out
+
+
+def _lockstep_processes(seconds: float, workdir: str) -> dict:
+    """The rig and firmware processes in lockstep for `seconds` of regulation; their peak RSS."""
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    server = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", f"soak{seconds:g}", "-H", "127.0.0.1", "-p", str(port)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    bus = ["-i", "remote", "-c", f"ws://127.0.0.1:{port}/"]
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            with socket.socket() as sock:
+                if sock.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            if time.monotonic() > deadline:
+                raise RuntimeError("python-can-remote did not start")
+            time.sleep(0.1)
+        flexrig = [sys.executable, "-m", "flexrig"]
+        procs = {who: subprocess.Popen([*flexrig, who, *bus, "--duration", str(seconds)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                       text=True) for who in ("rig", "firmware")}
+        for _ in range(120):  # the firmware answers once its loop runs
+            if subprocess.run([*flexrig, "ctl", "arm", *bus, "--timeout", "1"], capture_output=True).returncode == 0:
+                break
+        return {who: json.loads(p.communicate(timeout=seconds * 5 + 120)[0])["peak_rss_mb"] for who, p in procs.items()}
+    finally:
+        for p in (server,):
+            p.terminate()
+            p.wait(10)
+
+
 def run(quick: bool) -> dict:
     q = quick
     out: dict = {"quick": q}
@@ -456,6 +510,7 @@ def run(quick: bool) -> dict:
     out.update(bench_cia402(1.0 if q else 5.0))
     out.update(bench_sweep(200 if q else 1000, 1.0 if q else 10.0))
     out.update(bench_rss(10.0))
+    out.update(bench_soak(*((15.0, 45.0) if q else (60.0, 600.0))))  # (the short run is past every buffer's filling: 10 s)
     return out
 
 
@@ -480,6 +535,10 @@ def format_table(r: dict) -> str:
          f"flexrig profile {r['lockstep_rtf_bus_flexrig_profile']:.1f}x (same runs, interleaved)"),
         ("sweep", f"{r['sweep_case_ticks_per_s']:.2e} case-ticks/s", f"firmware loop {r['sweep_baseline_case_ticks_per_s']:.2e}"),
         ("flexrig sim peak RSS", f"{r['sim_peak_rss_mb']:.0f} MB", f"imports alone {r['sim_baseline_rss_mb']:.0f} MB"),
+        ("memory growth, MB per simulated hour", f"sim {r['soak_sim_mb_per_hour']:.1f}, rig {r['soak_rig_mb_per_hour']:.1f}, "
+         f"firmware {r['soak_firmware_mb_per_hour']:.1f}",
+         f"peak RSS after {r['soak_short_s']:g} s / {r['soak_long_s']:g} s: sim {r['soak_sim_rss_mb']}, rig {r['soak_rig_rss_mb']}, "
+         f"firmware {r['soak_firmware_rss_mb']} MB; target < 5"),
     ]
     w = max(len(a) for a, *_ in rows)
     return "\n".join(f"{a:{w}s}  {b:38s}  {c}" for a, b, c in rows) + f"\nprivileges in force: {r['rt_privileges']}"

@@ -186,7 +186,6 @@ def print_summary(summ: dict, as_json: bool) -> None:
 def cmd_sim(a) -> int:
     from rig.injection import parse_injection
 
-    from .simrun import make_model
 
     rig = rig_from_args(a)
     injections = tuple(parse_injection(f) for f in a.fault)
@@ -197,27 +196,7 @@ def cmd_sim(a) -> int:
     if a.direct and injections:
         raise UsageError("--fault acts on the CAN rig's devices and frames; it cannot be combined with --direct")
     if a.direct:
-        from sim_plant.direct import run_direct
-        from sim_plant.trajectory import metrics
-
-        model = make_model(rig)
-        for c in rig.firmware.gains.channels:
-            model.output(c.kind, c.location_m)  # validates the location against the beam
-        traj = None
-        if direct_engine(a.engine, rig) == "compiled":
-            from sim_plant.direct_jit import run_direct_compiled
-
-            traj = run_direct_compiled(model, rig.firmware, rig.run.duration_s)  # None: a tick left the healthy path
-        if traj is not None:  # (it starts at regulation: the zeroing of ideal sensors at rest finds offsets 0)
-            summ = metrics(traj)
-            summ.update(ticks=len(traj.t) - 1, rate_hz=rig.run.rate_hz, overruns=0, regulation_start_s=rig.firmware.zero_ticks / rig.run.rate_hz,
-                        final_state="RUNNING", engine="compiled")
-        else:
-            run = run_direct(model, rig.firmware, rig.run.duration_s)
-            summ = metrics(run.trajectory)
-            summ.update(ticks=len(run.trajectory.t) - 1, rate_hz=rig.run.rate_hz, overruns=run.loop.stats.overruns,
-                        regulation_start_s=run.firmware.running_since, final_state=run.firmware.state.name, engine="firmware")
-        print_summary(summ, a.json)
+        print_summary(direct_summary(a, rig), a.json)
         return 0
     if a.engine not in ("auto", "c"):
         raise UsageError("--engine firmware|compiled chooses how --direct runs; on the CAN rig --engine c runs the C firmware")
@@ -256,6 +235,35 @@ def c_engine_or_exit(rig) -> str:
     if why:
         raise UsageError(f"--engine c: {why}")
     return "c"
+
+
+def direct_summary(a, rig) -> dict:
+    """`flexrig sim --direct`: the compiled engine or the firmware object, metrics online (memory
+    that does not grow with the run)."""
+    from sim_plant.direct import run_direct
+
+    from .simrun import make_model, peak_rss_mb
+
+    model = make_model(rig)
+    for c in rig.firmware.gains.channels:
+        model.output(c.kind, c.location_m)  # validates the location against the beam
+    got = None
+    if direct_engine(a.engine, rig) == "compiled":
+        from sim_plant.direct_jit import direct_metrics_compiled
+
+        got = direct_metrics_compiled(model, rig.firmware, rig.run.duration_s)  # None: a tick left the healthy path
+    if got is not None:  # (it starts at regulation: the zeroing of ideal sensors at rest finds offsets 0)
+        summ, ticks = got
+        summ.update(ticks=ticks, rate_hz=rig.run.rate_hz, overruns=0, regulation_start_s=rig.firmware.zero_ticks / rig.run.rate_hz,
+                    final_state="RUNNING", engine="compiled")
+    else:
+        run = run_direct(model, rig.firmware, rig.run.duration_s, history=False)
+        summ = run.metrics
+        summ.update(ticks=run.observer.metrics.samples - 1 if run.observer.metrics else 0, rate_hz=rig.run.rate_hz,
+                    overruns=run.loop.stats.overruns, regulation_start_s=run.firmware.running_since, final_state=run.firmware.state.name,
+                    engine="firmware")
+    summ.update(peak_rss_mb=peak_rss_mb())
+    return summ
 
 
 COMPILED_MIN_TICKS = 60_000  # below this, importing numba costs more than the firmware object saves

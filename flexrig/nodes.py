@@ -27,7 +27,7 @@ from .outputs import writing
 from .realtime import describe_privileges
 from .realtime import freeze_heap, realtime_privileges
 from .rigfile import Rig
-from .simrun import frame_counts, make_firmware, make_rig, rig_node
+from .simrun import frame_counts, peak_rss_mb, make_firmware, make_rig, rig_node
 
 
 class Stop:
@@ -142,7 +142,7 @@ def _firmware_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: flo
     return {"final_state": fw.state.name, "faults": int(fw.faults), "fault_reasons": {f.name: w for f, w in fw.fault_reasons.items()},
             "ticks": loop.stats.ticks, "overruns": loop.stats.overruns,
             "theta_rad": th if math.isfinite(th := fw.status().theta_rad) else None, **frame_counts({"firmware": port}),
-            "stopped_by": stop.signame}
+            "stopped_by": stop.signame, "peak_rss_mb": peak_rss_mb()}
 
 
 def run_rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | None, log: str | None,
@@ -193,7 +193,7 @@ def _rig_process(rig: Rig, bus: can.BusABC, realtime: bool, duration_s: float | 
         stop.restore()
     out = observer.result() or {k: None for k in KEYS}
     out.update(steps=int(node.k), final_theta_rad=float(node.plant.theta), driver_status=int(node.driver.status))
-    out.update(frame_counts({"rig": port}), stopped_by=stop.signame)
+    out.update(frame_counts({"rig": port}), stopped_by=stop.signame, peak_rss_mb=peak_rss_mb())
     if summary_path:
         with writing(summary_path, "the rig's summary"):
             Path(summary_path).write_text(json.dumps(out, indent=2) + "\n")

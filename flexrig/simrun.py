@@ -210,7 +210,7 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
         node = make_rig(ports["rig"], rig, injections)
         fw, hw = make_firmware(ports["firmware"], rig, engine, serve=lambda: node.advance_to(node.t))  # (the rig answers the bring-up at t = 0)
         fw.record = history
-        lockstep = Lockstep(node, fw, hw, rig.run.rate_hz, keep=None if history else 10_000)
+        lockstep = Lockstep(node, fw, hw, rig.run.rate_hz, keep=None if history else 1000)  # (bounded: the last second of timing)
         loop, clock = lockstep.firmware, lockstep.clock
         g = fw.gains
         observer = RegulationObserver(node.model, g.kp_nm_per_rad, g.kf, started=lambda: fw.running_since, setpoint=lambda: fw.theta_f,
@@ -268,6 +268,13 @@ def regulation_ticks(fw: Firmware, loop: Loop) -> int:
     return 0 if fw.running_since is None else loop.stats.ticks - regulation_start(fw, loop.period)
 
 
+def peak_rss_mb() -> float:
+    """This process's peak resident memory so far (the soak benchmark reads it from the summaries)."""
+    import resource
+
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)
+
+
 def frame_counts(ports: dict) -> dict:
     sent = sum(p.sent for p in ports.values())
     received = sum(p.rx.stats.accepted + getattr(p, "tapped", 0) for p in ports.values())  # (tapped: CANopen frames, decoded by canopen)
@@ -305,6 +312,7 @@ def sim_summary(run: EmbeddedRun, rig: Rig, injections: tuple, out: Path, engine
                         "reasons": {f.name: w for f, w in fw.fault_reasons.items()}})
     summ.update(arm_refused=fw.refusal or None, driver_problem=driver.problem(run.rig.t) or None)
     g = fw.gains
+    summ.update(peak_rss_mb=peak_rss_mb())
     summ.update(engine=engine, final_state=fw.state.name, bitrate=rig.bus.bitrate, bus_load_pct=round(load["percent"], 2), wall_s=round(run.wall_s, 3),
                 out_dir=str(out), gains=f"kp {g.kp_nm_per_rad:g}, kv {g.kv_nms_per_rad:g}, kf " + (", ".join(f"{c.kind}@{c.location_m:g} m {c.kf:g}" for c in g.channels) or "none"))
     return summ

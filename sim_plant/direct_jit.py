@@ -19,6 +19,8 @@ import numpy as np
 
 from firmware_model import FirmwareConfig, law
 
+from . import metrics
+
 from .direct import channel_outputs
 from .model import PlantModel
 from .trajectory import Trajectory
@@ -29,9 +31,12 @@ except ImportError:  # the firmware object serves
     numba = None
 
 
-def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, ticks, X, TAU, INT):
-    """X[k] = state at tick k, TAU[k] = torque applied over tick k, INT[k] = accumulators used at
-    tick k.  Returns -1 when every tick stayed healthy, else the first tick that did not."""
+def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, ticks, X, TAU, INT, keep, m, TIP, S0, H):
+    """With keep: X[k] = state at tick k, TAU[k] = torque applied over tick k, INT[k] = accumulators
+    used at tick k.  Without: nothing per tick is kept, and the metrics' state m (sim_plant.metrics)
+    observes every tick and the final state (V from the plant's energy, x' H x with H = diag(K, M)/2,
+    and the law's v_ctrl): a run of any length in fixed memory.  Returns -1 when every tick stayed
+    healthy, else the first tick that did not."""
     n2 = x0.shape[0]
     n = n2 // 2
     nch = kf.shape[0]
@@ -70,11 +75,15 @@ def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, t
         if not np.isfinite(raw):
             return k
         tau = saturate(raw, lim)
-        for i in range(n2):
-            X[k, i] = xa[i]
-        TAU[k] = tau
+        if keep:
+            for i in range(n2):
+                X[k, i] = xa[i]
+            TAU[k] = tau
+            for j in range(nch):
+                INT[k, j] = I[j]
+        else:
+            _observe(m, xa, n2, tau, I, kf, kp, theta_f, TIP, S0, H)
         for j in range(nch):
-            INT[k, j] = I[j]
             fprev[j] = f[j]
         th_prev = th
         thd_prev = thd
@@ -86,14 +95,38 @@ def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, t
             xn[i] = acc
         for i in range(n2):
             xa[i] = xn[i]
-    for i in range(n2):
-        X[ticks, i] = xa[i]
+    if keep:
+        for i in range(n2):
+            X[ticks, i] = xa[i]
+    else:
+        _observe(m, xa, n2, xa[n2], I, kf, kp, theta_f, TIP, S0, H)  # the final state, with the last torque and accumulators
     return -1
 
 
-if numba is not None:  # the law's one definition, compiled into the kernel
-    increment, channel_term, raw_torque, saturate = (numba.njit(inline="always", cache=True)(f) for f in (
-        law.increment, law.channel_term, law.raw_torque, law.saturate))
+def _observe_state(m, xa, n2, tau, I, kf, kp, theta_f, TIP, S0, H):
+    """One sample into the metrics (their one definition, compiled): tip angle, base strain and
+    V = E + v_ctrl of the state x = xa[:n2]."""
+    tip = 0.0
+    strain = 0.0
+    E = 0.0
+    for i in range(n2):
+        tip += TIP[i] * xa[i]
+        strain += S0[i] * xa[i]
+        hx = 0.0
+        for l in range(n2):
+            hx += H[i, l] * xa[l]
+        E += xa[i] * hx
+    v_int = 0.0
+    for j in range(I.shape[0]):
+        v_int += kf[j] * I[j] * I[j]
+    observe(m, xa[0], tip, strain, tau, E + v_ctrl(kp, xa[0] - theta_f, v_int), theta_f)
+
+
+if numba is not None:  # the law's and the metrics' one definitions, compiled into the kernel
+    increment, channel_term, raw_torque, saturate, v_ctrl = (numba.njit(inline="always", cache=True)(f) for f in (
+        law.increment, law.channel_term, law.raw_torque, law.saturate, law.v_ctrl))
+    observe = numba.njit(inline="always", cache=True)(metrics.observe)
+    _observe = numba.njit(inline="always", cache=True)(_observe_state)
 kernel = numba.njit(cache=True)(_kernel) if numba is not None else None
 
 
@@ -102,9 +135,9 @@ def in_scope(config: FirmwareConfig, x0: np.ndarray | None = None) -> bool:
     return kernel is not None and config.limits.torque_limit_nm is not None and (at_rest or config.zero_ticks == 0)
 
 
-def run_direct_compiled(model: PlantModel, config: FirmwareConfig, duration_s: float, x0: np.ndarray | None = None) -> Trajectory | None:
-    """The trajectory run_direct would give, or None when the compiled path does not apply (out of
-    scope, numba missing, or a tick left the healthy path): then use run_direct."""
+def _run(model: PlantModel, config: FirmwareConfig, duration_s: float, x0: np.ndarray | None, keep: bool):
+    """The kernel on the model's arrays: (X, tau, I, m) or None (out of scope, or a tick left the
+    healthy path)."""
     if not in_scope(config, x0):
         return None
     dt = config.period_s
@@ -114,22 +147,53 @@ def run_direct_compiled(model: PlantModel, config: FirmwareConfig, duration_s: f
     Ad, Bd = model.zoh(dt)
     AB = np.ascontiguousarray(np.hstack([Ad, Bd[:, None]]))
     maps = channel_outputs(model, config)
-    n2 = 2 * model.n_dof
-    nch = len(maps)
+    n, n2, nch = model.n_dof, 2 * model.n_dof, len(maps)
     C = np.array([m.C for m in maps], dtype=float).reshape(nch, n2)
     d = np.array([m.d for m in maps], dtype=float)
     g = config.gains
     kf = np.array(g.kf, dtype=float)
     range_f = np.array([c.range_f for c in g.channels], dtype=float)
-    X = np.empty((ticks + 1, n2))
-    tau = np.empty(ticks + 1)
-    I = np.empty((ticks + 1, nch))
+    rows = ticks + 1 if keep else 1
+    X, tau, I = np.empty((rows, n2)), np.empty(rows), np.empty((rows, nch))
+    L = model.params.length_m
+    TIP = np.zeros(n2)
+    TIP[:n] = model._q_row(L, 0)
+    TIP[0] = L
+    S0 = np.zeros(n2)
+    S0[:n] = model._q_row(0.0, 2)
+    H = np.zeros((n2, n2))
+    H[:n, :n], H[n:, n:] = 0.5 * model.K, 0.5 * model.M
+    m = np.empty(metrics.SIZE)
+    metrics.start(m)
     x_init = np.zeros(n2) if x0 is None else np.asarray(x0, dtype=float)
     bad = kernel(AB, C, d, g.kp_nm_per_rad, g.kv_nms_per_rad, kf, range_f, config.theta_f_rad, float(config.limits.torque_limit_nm),
-                 dt, config.accumulation == "increment", x_init, ticks, X, tau, I)
+                 dt, config.accumulation == "increment", x_init, ticks, X, tau, I, keep, m, TIP / L, S0, H)
     if bad >= 0:
         return None
+    return X, tau, I, m, ticks
+
+
+def run_direct_compiled(model: PlantModel, config: FirmwareConfig, duration_s: float, x0: np.ndarray | None = None) -> Trajectory | None:
+    """The trajectory run_direct would give, or None when the compiled path does not apply (out of
+    scope, numba missing, or a tick left the healthy path): then use run_direct."""
+    got = _run(model, config, duration_s, x0, keep=True)
+    if got is None:
+        return None
+    X, tau, I, _, ticks = got
     tau[ticks] = tau[ticks - 1]
     I[ticks] = I[ticks - 1]
-    t = np.arange(ticks + 1) * dt  # (as direct_trajectory)
+    t = np.arange(ticks + 1) * config.period_s  # (as direct_trajectory)
+    g = config.gains
     return Trajectory(model, t, X, tau, I, g.kp_nm_per_rad, g.kf, config.theta_f_rad)
+
+
+def direct_metrics_compiled(model: PlantModel, config: FirmwareConfig, duration_s: float) -> tuple[dict, int] | None:
+    """The metrics run_direct would give (and the ticks), in memory that does not grow with the
+    run, or None when the compiled path does not apply."""
+    got = _run(model, config, duration_s, None, keep=False)
+    if got is None:
+        return None
+    *_, m, ticks = got
+    out = [0.0] * len(metrics.KEYS)
+    metrics.result(m, config.period_s, config.theta_f_rad, out)
+    return dict(zip(metrics.KEYS, out)), ticks

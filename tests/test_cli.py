@@ -46,6 +46,7 @@ def test_sim_direct_engines_agree(capsys):
         out[engine] = json.loads(capsys.readouterr().out)
     fw, jit = out["firmware"], out["compiled"]
     assert (fw.pop("engine"), jit.pop("engine")) == ("firmware", "compiled")
+    fw.pop("peak_rss_mb"), jit.pop("peak_rss_mb")  # the processes' own memory (numba's compiler), not the run's
     assert fw.keys() == jit.keys()
     for k, v in fw.items():
         if isinstance(v, float):

@@ -36,8 +36,10 @@ def direct(kernel, cfg):
     g = cfg.gains
     ticks = 300
     X, tau, I = np.empty((ticks + 1, AB.shape[0])), np.empty(ticks + 1), np.empty((ticks + 1, len(maps)))
+    n2 = AB.shape[0]
+    m = np.empty(metrics.SIZE)
     kernel(AB, C, d, g.kp_nm_per_rad, g.kv_nms_per_rad, np.array(g.kf), np.array([np.inf]), cfg.theta_f_rad, 3.0, dt, True,
-           np.zeros(AB.shape[0]), ticks, X, tau, I)
+           np.zeros(n2), ticks, X, tau, I, True, m, np.zeros(n2), np.zeros(n2), np.zeros((n2, n2)))
     return tau[:ticks], I[:ticks]
 
 
