@@ -445,7 +445,7 @@ def cmd_sweep(a) -> int:
     table = out / f"sweep.{a.format}"
     with writing(out, "the sweep's table and plot"):
         write_table(table, rows, results)
-        plot(out / "sweep.png", rows, results)
+        plot(out / "sweep.png", rows, results, random=a.random is not None)
     ticks = sum(int(round(a.duration * c.rate_hz)) for c in cases)
     summ = {"cases": len(cases), "wall_s": round(wall, 3), "case_ticks_per_s": ticks / wall, "table": str(table)}
     print(json.dumps(summ) if a.json else "\n".join(f"{k:18s} {v}" for k, v in summ.items()))

@@ -191,29 +191,45 @@ def write_table(path: Path, rows: list[dict], results: list[dict]) -> None:
         w.writerows(table)
 
 
-def plot(path: Path, rows: list[dict], results: list[dict]) -> None:
+UNITS = {"kp": "N m/rad", "kv": "N m s/rad", "kf": "N m^3/rad", "x_s": "m", "rate": "Hz", "noise": "1/m RMS", "theta_f": "rad",
+         "length": "m", "EI": "N m^2", "rho": "kg/m", "hub_inertia": "kg m^2", "tip_mass": "kg", "damping": "-"}
+
+
+def plot(path: Path, rows: list[dict], results: list[dict], random: bool = False) -> None:
     """Tip overshoot and settling time against the first swept axis (kf if swept): the trend of
-    the paper's Figs. 5-8 as a curve."""
+    the paper's Figs. 5-8 as a curve over a grid; over random cases a scatter (their order in
+    one axis means nothing: points, coloured by a second axis when there is one)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    axis = "kf" if rows and "kf" in rows[0] else (next(iter(rows[0])) if rows and rows[0] else None)
+    axes = list(rows[0]) if rows else []
+    axis = "kf" if "kf" in axes else (axes[0] if axes else None)
     if axis is None:
         return
     x = np.array([r[axis] for r in rows])
     o = np.argsort(x)
-    fig, ax = plt.subplots(2, 1, figsize=(6.4, 6), sharex=True, dpi=100)
-    ax[0].plot(x[o], [results[i]["tip_overshoot_pct"] for i in o], ".-")
+    fig, ax = plt.subplots(2, 1, figsize=(6.4, 6.4), sharex=True, dpi=100)
+    series = [("tip_overshoot_pct", 0, "tip"), ("tip_settle_s", 1, "tip"), ("theta_settle_s", 1, "hub")]
+    other = next((a for a in axes if a != axis), None)
+    for key, k, label in series:
+        y = np.array([results[i][key] for i in range(len(results))])
+        if random:
+            c = np.array([r[other] for r in rows]) if other else None
+            sc = ax[k].scatter(x, y, s=8, c=c, cmap="viridis", marker="o" if label == "tip" else "x", label=label, alpha=0.8)
+            if other and key == "tip_overshoot_pct":
+                fig.colorbar(sc, ax=ax, label=f"{other} ({UNITS.get(other, '')})")
+        else:
+            ax[k].plot(x[o], y[o], ".-", label=label)
     ax[0].set_ylabel("tip overshoot (%)")
-    ax[1].plot(x[o], [results[i]["tip_settle_s"] for i in o], ".-", label="tip")
-    ax[1].plot(x[o], [results[i]["theta_settle_s"] for i in o], ".-", label="hub")
     ax[1].set_ylabel("2 % settling time (s)")
-    ax[1].set_xlabel(axis)
+    ax[1].set_xlabel(f"{axis} ({UNITS.get(axis, '')})")
     ax[1].legend()
+    ax[0].set_title(f"{len(rows)} {'random ' if random else ''}cases: " + ", ".join(axes))
     for a in ax:
         a.grid(True, alpha=0.3)
-    fig.tight_layout()
+    if not random:
+        fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -7,6 +7,8 @@ int EI phi_i'' phi_j'' dx = omega_i^2 delta_ij.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.optimize import brentq
 
@@ -81,8 +83,19 @@ class ClampedModes:
 
 def gauss_points(length: float, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Legendre nodes and weights on [0, length]."""
-    xi, w = np.polynomial.legendre.leggauss(n)
+    xi, w = _legendre(n)
     return 0.5 * length * (xi + 1.0), 0.5 * length * w
+
+
+@functools.lru_cache(maxsize=16)
+def _legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """numpy's nodes and weights on [-1, 1], computed once per order: an eigenproblem of order n
+    (tens of milliseconds at the orders used here), the same for every beam (a sweep over
+    plants builds hundreds)."""
+    xi, w = np.polynomial.legendre.leggauss(n)
+    xi.setflags(write=False)
+    w.setflags(write=False)
+    return xi, w
 
 
 def build_amm(params: BeamParams, n_modes: int = 4) -> PlantModel:

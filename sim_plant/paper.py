@@ -51,10 +51,17 @@ FIGURES = {
     "fig5": ("Joint angle", "theta", _KF_STYLE),
     "fig6": ("Tip motion", "tip", _KF_STYLE),
     "fig7": ("Control torque", "tau", _KF_STYLE),
-    "fig8": ("Strain at the base", "strain", {k: v for k, v in _KF_STYLE.items() if k != "PD2"}),
+    "fig8": ("Strain at the base", "strain", _KF_STYLE),  # (with the joint PD it improves on)
 }
 _COLOR = {"PD1": "C3", "PD2": "C0", "kf200": "C1", "kf500": "C2", "kf1000": "C4"}
-_LABEL = {"PD1": "$\\tau_{PD1}$", "PD2": "$\\tau_{PD2}$", "kf200": "$k_f$ = 200", "kf500": "$k_f$ = 500", "kf1000": "$k_f$ = 1000"}
+def _label(case: str) -> str:
+    kp, kv, kf = CASES[case]
+    if kf == 0:
+        return f"$\\tau_{{{case}}}$: joint PD, $k_p$ = {kp:g}, $k_v$ = {kv:g}"
+    return f"$k_f$ = {kf:g} ($k_p$ = {kp:g}, $k_v$ = {kv:g})"
+
+
+_LABEL = {case: _label(case) for case in CASES}
 _YLABEL = {"theta": "joint angle $\\theta$ (rad)", "tip": "tip position $p(L,t)$ (m)", "tau": "torque $\\tau$ (N m)", "strain": "base strain $y''(0,t)$ (1/m)"}
 
 
