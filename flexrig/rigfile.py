@@ -20,7 +20,7 @@ from sim_plant.params import check_count, check_positive
 
 MAX_RIG_FILE_BYTES = 1 << 20  # a rig file is a few kB; this bounds what a wrong path (/dev/zero) can cost
 RUN_MODES = ("lockstep", "realtime")
-MAX_TICKS = 10_000_000  # a simulation keeps every tick (about 1 kB each: 10 GB); 2.8 h at 1 kHz
+MAX_TICKS = 604_800_000  # a week at 1 kHz: runs keep bounded memory, so this only turns a typo (duration_s = 1e9) into an error
 
 
 class RigFileError(ConfigurationError):
@@ -43,7 +43,7 @@ class RunConfig:
                                  f"(duration_s >= 1/rate_hz = {1 / self.rate_hz:g} s)")
         if self.ticks > MAX_TICKS:
             raise ParameterError(f"duration_s {self.duration_s:g} s at rate_hz {self.rate_hz:g} Hz is {self.ticks:.3g} ticks: a run is at most "
-                                 f"{MAX_TICKS} (each simulated tick is kept, about 1 kB)")
+                                 f"{MAX_TICKS} (a week at 1 kHz)")
 
     @property
     def ticks(self) -> int:
@@ -149,9 +149,13 @@ def _toml_type(v) -> str:
     return f"{kind} ({v!r})" if not isinstance(v, (dict, list)) else kind
 
 
-FIRMWARE_KEYS = {"kp_nm_per_rad", "kv_nms_per_rad", "theta_f_rad", "torque_limit_nm", "theta_min_rad", "theta_max_rad",
-                 "theta_margin_rad", "max_hub_velocity_rad_s", "accumulation", "max_input_age_s", "overrun_fault_count", "channels",
-                 "zero_window_s", "zero_max_velocity_rad_s", "drift_window_s"}
+# [firmware] is flat: the gains' and the limits' keys beside the firmware's own (every field of
+# FirmwareConfig and Limits with its unit in its name, but the ones the rig derives: the loop rate
+# is [run]'s, the encoder step the driver profile's).
+GAIN_KEYS = ("kp_nm_per_rad", "kv_nms_per_rad", "channels")
+LIMIT_KEYS = tuple(f.name for f in fields(Limits) if f.name != "encoder_step_rad")
+CONFIG_KEYS = tuple(f.name for f in fields(FirmwareConfig) if f.name not in ("rate_hz", "gains", "limits"))
+FIRMWARE_KEYS = set(GAIN_KEYS + LIMIT_KEYS + CONFIG_KEYS)
 
 
 def _firmware(data: dict, rate_hz: float, where: str, limit_required: bool = False) -> FirmwareConfig:
@@ -165,18 +169,10 @@ def _firmware(data: dict, rate_hz: float, where: str, limit_required: bool = Fal
     try:
         channels = d.gains.channels if chans is None else _table_array(Channel, chans, f"{where}.channels")
         gains = Gains(data.get("kp_nm_per_rad", d.gains.kp_nm_per_rad), data.get("kv_nms_per_rad", d.gains.kv_nms_per_rad), channels)
-        # a vendor driver moves real hardware: no default torque limit (unset, the firmware refuses to arm)
-        default_limit = None if limit_required else d.limits.torque_limit_nm
-        limits = Limits(data.get("torque_limit_nm", default_limit), data.get("theta_min_rad", d.limits.theta_min_rad),
-                        data.get("theta_max_rad", d.limits.theta_max_rad), data.get("theta_margin_rad", d.limits.theta_margin_rad),
-                        data.get("max_hub_velocity_rad_s", d.limits.max_hub_velocity_rad_s))
-        return FirmwareConfig(rate_hz=rate_hz, gains=gains, limits=limits, theta_f_rad=data.get("theta_f_rad", d.theta_f_rad),
-                              accumulation=data.get("accumulation", d.accumulation),
-                              max_input_age_s=data.get("max_input_age_s", d.max_input_age_s),
-                              overrun_fault_count=data.get("overrun_fault_count", d.overrun_fault_count),
-                              zero_window_s=data.get("zero_window_s", d.zero_window_s),
-                              zero_max_velocity_rad_s=data.get("zero_max_velocity_rad_s", d.zero_max_velocity_rad_s),
-                              drift_window_s=data.get("drift_window_s", d.drift_window_s))
+        limits = {k: data[k] for k in LIMIT_KEYS if k in data}
+        if limit_required and "torque_limit_nm" not in limits:
+            limits["torque_limit_nm"] = None  # a vendor driver moves real hardware: no default torque limit (the firmware refuses to arm)
+        return FirmwareConfig(rate_hz=rate_hz, gains=gains, limits=Limits(**limits), **{k: data[k] for k in CONFIG_KEYS if k in data})
     except (ConfigError, TypeError) as e:
         raise RigFileError(f"{where}: {e}") from None
 
@@ -351,7 +347,7 @@ def check_run_length(rig: Rig) -> Rig:
     total = rig.run.ticks + rig.firmware.zero_ticks
     if total > MAX_TICKS:
         raise RigFileError(f"{rig.source}: zero_window_s {rig.firmware.zero_window_s:g} s and duration_s {rig.run.duration_s:g} s at "
-                           f"rate_hz {rig.run.rate_hz:g} Hz are {total:.3g} ticks: a run is at most {MAX_TICKS} (each simulated tick is kept)")
+                           f"rate_hz {rig.run.rate_hz:g} Hz are {total:.3g} ticks: a run is at most {MAX_TICKS} (a week at 1 kHz)")
     return rig
 
 

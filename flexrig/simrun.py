@@ -20,7 +20,7 @@ from hal.firmware_io import FirmwareBus
 from hal.lockstep_bus import LockstepBus
 from rig import RigNode
 from sim_plant import build_model
-from sim_plant.direct import history_trajectory, regulation_start
+from sim_plant.direct import Regulation, regulation_start
 from sim_plant.metrics import KEYS
 from sim_plant.observers import History, RegulationObserver
 from sim_plant.trajectory import Trajectory
@@ -144,7 +144,7 @@ class FaultTimeline:
 
 
 @dataclass
-class EmbeddedRun:
+class EmbeddedRun(Regulation):
     firmware: Firmware
     loop: Loop  # the firmware's
     rig: RigNode
@@ -153,28 +153,16 @@ class EmbeddedRun:
     observer: RegulationObserver
     timeline: FaultTimeline
     history: History | None = None
-    start: int = 0  # the tick regulation started on (after the zeroing window)
+    start: int = 0
 
     @property
-    def records(self):
-        """The firmware's records of the regulation (history runs), aligned with the trajectory."""
-        return self.firmware.records[self.start:]
+    def plant_model(self):
+        return self.rig.model
 
     @property
     def start_s(self) -> float | None:
         """Bus time of the first regulation tick (None: the firmware never ran)."""
         return self.firmware.running_since
-
-    @property
-    def metrics(self) -> dict:
-        return self.observer.result()
-
-    @property
-    def trajectory(self) -> Trajectory:
-        """The regulation's every sample (history runs only), t = 0 at its first tick."""
-        if self.history is None:
-            raise ValueError("this run kept no history (run_embedded(history=True) keeps it)")
-        return history_trajectory(self.history, self.firmware, self.loop.period, self.start, self.rig.model)
 
 
 def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, progress: Callable[[float], None] | None = None,

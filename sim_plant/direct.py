@@ -56,14 +56,20 @@ class DirectRig:
             ob(self._t_next, self.plant.x, self.plant.tau)
 
 
-@dataclass
-class DirectRun:
+class Regulation:
+    """What a run shows of its regulation, whatever ran it (the direct rig, the rig on the bus):
+    its online metrics and, for runs with history, its records and trajectory from the first
+    regulation tick.  Needs firmware, loop, observer, history, start and plant_model."""
+
     firmware: Firmware
     loop: Loop
-    rig: DirectRig
     observer: RegulationObserver
-    history: History | None = None
-    start: int = 0  # the tick regulation started on (after the zeroing window)
+    history: History | None
+    start: int  # the tick regulation started on (after the zeroing window)
+
+    @property
+    def plant_model(self) -> PlantModel:
+        raise NotImplementedError
 
     @property
     def records(self):
@@ -78,8 +84,22 @@ class DirectRun:
     def trajectory(self) -> Trajectory:
         """The regulation's every sample (history runs only), t = 0 at its first tick."""
         if self.history is None:
-            raise ValueError("this run kept no history (run_direct(history=True) keeps it)")
-        return history_trajectory(self.history, self.firmware, self.loop.period, self.start, self.rig.plant.model)
+            raise ValueError("this run kept no history (run it with history=True)")
+        return history_trajectory(self.history, self.firmware, self.loop.period, self.start, self.plant_model)
+
+
+@dataclass
+class DirectRun(Regulation):
+    firmware: Firmware
+    loop: Loop
+    rig: DirectRig
+    observer: RegulationObserver
+    history: History | None = None
+    start: int = 0
+
+    @property
+    def plant_model(self) -> PlantModel:
+        return self.rig.plant.model
 
 
 def channel_outputs(model: PlantModel, config: FirmwareConfig) -> list[OutputMap]:

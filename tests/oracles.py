@@ -39,3 +39,24 @@ def full_history_metrics(tr) -> dict[str, float]:
         "final_theta_error": float(abs(tr.theta[-1] - tf)),
         "lyapunov_max_increase": max_increase(tr.lyapunov),
     }
+
+
+def running_index(run) -> int:
+    """The first of a run's firmware records in RUNNING (regulation's first tick)."""
+    from firmware_model import State
+
+    return next(i for i, rec in enumerate(run.firmware.records) if rec.state == State.RUNNING)
+
+
+def assert_regulates_alike(reference, run, codec, gains) -> None:
+    """Two runs of the same rig through different drivers regulate alike from their first RUNNING
+    tick: they differ by the reference's DBC quantization only (a vendor driver's signals are
+    float32), the hub angle by less than one encoder step, the torque by what the PD makes of one
+    angle and one velocity step (twice) and one torque step."""
+    a, b = running_index(reference), running_index(run)
+    n = min(len(reference.firmware.records) - a, len(run.firmware.records) - b)
+    ref, got = reference.firmware.records[a:a + n], run.firmware.records[b:b + n]
+    enc, vel, tq = (codec.resolution(m, s) for m, s in (("MotorFeedback", "EncoderAngle"), ("MotorFeedback", "HubVelocity"),
+                                                         ("TorqueCommand", "TorqueCmd")))
+    assert np.max(np.abs(np.array([x.theta_rad for x in ref]) - [x.theta_rad for x in got])) < enc
+    assert np.max(np.abs(np.array([x.tau_nm for x in ref]) - [x.tau_nm for x in got])) < 2 * (gains.kp_nm_per_rad * enc + gains.kv_nms_per_rad * vel) + tq

@@ -21,6 +21,7 @@ from hal.bus import Port
 from hal.drivers.cia402 import GENERIC_EDS, TPDO_MAP, Cia402Driver, cob_ids, error_words, units_from
 from hal.lockstep_bus import LockstepBus
 from sim_plant.observers import History
+from tests.oracles import assert_regulates_alike, running_index
 
 EXAMPLE = "examples/cia402.toml"
 RIG = load_rig(EXAMPLE)
@@ -194,26 +195,13 @@ def test_regulation_through_the_drives_factors_and_the_mounting(tmp_path):
 
 
 # ---- the whole regulation -------------------------------------------------------------------
-def start_index(r) -> int:
-    return next(i for i, rec in enumerate(r.firmware.records) if rec.state == State.RUNNING)
-
-
 def test_regulation_through_the_cia402_drive_matches_the_flexrig_profile():
     flex = run_embedded(FLEX, 4.0)
     r = run_embedded(RIG, 4.0)
     assert r.firmware.state is State.RUNNING and r.firmware.faults == Fault.NONE
-    a, b = start_index(flex), start_index(r)
+    a, b = running_index(flex), running_index(r)
     assert a == b == FLEX.firmware.zero_ticks  # the power state machine was walked during the tare
-    n = min(len(flex.firmware.records) - a, len(r.firmware.records) - b)
-    th_f = np.array([x.theta_rad for x in flex.firmware.records[a:a + n]])
-    th_c = np.array([x.theta_rad for x in r.firmware.records[b:b + n]])
-    tau_f = np.array([x.tau_nm for x in flex.firmware.records[a:a + n]])
-    tau_c = np.array([x.tau_nm for x in r.firmware.records[b:b + n]])
-    c = FLEX.codec()
-    enc, vel, tq = (c.resolution(m, s) for m, s in (("MotorFeedback", "EncoderAngle"), ("MotorFeedback", "HubVelocity"), ("TorqueCommand", "TorqueCmd")))
-    g = FLEX.firmware.gains
-    assert np.max(np.abs(th_f - th_c)) < enc
-    assert np.max(np.abs(tau_f - tau_c)) < 2 * (g.kp_nm_per_rad * enc + g.kv_nms_per_rad * vel) + tq
+    assert_regulates_alike(flex, r, FLEX.codec(), FLEX.firmware.gains)
     assert abs(r.trajectory.theta[-1] - 0.5) < 2e-3
     # the drive applied what was commanded, in per mille of its rated torque, only once RUNNING
     applied = np.array(r.history.tau)

@@ -8,6 +8,7 @@ import struct
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 
 import can
 import cantools
@@ -54,28 +55,49 @@ def ctl(bus, *args, timeout=3.0):
                           capture_output=True, text=True, timeout=60)
 
 
+def answering(bus, timeout_s: float = 60.0):
+    """Wait until the firmware answers `ctl status` (it has opened the bus); its status."""
+    deadline = time.monotonic() + timeout_s
+    while (st := ctl(bus, "status", timeout=1.0)).returncode != 0:
+        assert time.monotonic() < deadline, f"the firmware did not answer in {timeout_s} s: {st.stderr}"
+    return json.loads(st.stdout)
+
+
+@contextmanager
+def reaping(*procs):
+    """The processes, killed at the end if still running (a failed assertion leaves no orphan)."""
+    try:
+        yield procs
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.communicate(timeout=30)
+
+
+def arm_and_finish(bus, rig, fw) -> tuple[str, str]:
+    """Arm the answering firmware, let both processes end (each has --duration or --idle-exit);
+    the firmware's stdout and stderr."""
+    answering(bus)
+    armed = ctl(bus, "arm")
+    assert armed.returncode == 0, armed.stdout + armed.stderr
+    fw_out, fw_err = fw.communicate(timeout=180)
+    rig.communicate(timeout=60)
+    return fw_out, fw_err
+
+
 def test_rig_and_firmware_processes_regulate_to_theta_f(remote_bus, tmp_path):
     summary = tmp_path / "rig.json"
     rig = flexrig("rig", *remote_bus, "--duration", "3", "--summary", str(summary), "--log", str(tmp_path / "rig.log"))
     fw = flexrig("firmware", *remote_bus, "--duration", "3", "--log", str(tmp_path / "fw.log"))
-    try:
-        deadline = time.monotonic() + 60
-        while True:  # wait for the firmware to answer
-            st = ctl(remote_bus, "status", timeout=1.0)
-            if st.returncode == 0 or time.monotonic() > deadline:
-                break
-        assert st.returncode == 0, st.stderr
-        assert json.loads(st.stdout)["FwState"] == "IDLE"
+    with reaping(rig, fw):
+        assert answering(remote_bus)["FwState"] == "IDLE"
         armed = ctl(remote_bus, "arm")
         assert armed.returncode == 0, armed.stderr
         a = json.loads(armed.stdout)
         assert a["ConfigResult"] == "ACCEPTED" and a["FwState"] in ("ARMED", "RUNNING")
         rig_out, rig_err = rig.communicate(timeout=180)
         fw_out, fw_err = fw.communicate(timeout=60)
-    finally:
-        for p in (rig, fw):
-            if p.poll() is None:
-                p.kill()
     assert rig.returncode == 0, rig_err
     assert fw.returncode == 0, fw_err
     s = json.loads(summary.read_text())
@@ -96,9 +118,7 @@ def test_rig_and_firmware_processes_regulate_to_theta_f(remote_bus, tmp_path):
 def test_ctl_reports_a_rejected_request(remote_bus, tmp_path):
     fw = flexrig("firmware", *remote_bus, "--realtime", "--log", str(tmp_path / "fw.log"))
     try:
-        deadline = time.monotonic() + 60
-        while ctl(remote_bus, "status", timeout=1.0).returncode != 0:
-            assert time.monotonic() < deadline
+        answering(remote_bus)
         r = ctl(remote_bus, "setpoint", "9.0")  # outside the joint limits
         assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_VALUE"
         r = ctl(remote_bus, "reset")  # nothing to reset in IDLE
@@ -125,19 +145,15 @@ def test_a_killed_firmware_leaves_a_readable_log_and_telemetry(remote_bus, tmp_p
     log, tel = tmp_path / "fw.log", tmp_path / "tel.csv"
     rig = flexrig("rig", *remote_bus, "--idle-exit", "3")
     fw = flexrig("firmware", *remote_bus, "--log", str(log), "--telemetry", str(tel))
-    try:
-        deadline = time.monotonic() + 60
-        while ctl(remote_bus, "status", timeout=1.0).returncode != 0:
-            assert time.monotonic() < deadline
+    with reaping(rig, fw):
+        answering(remote_bus)
         assert ctl(remote_bus, "arm").returncode == 0
-        time.sleep(3.0)
+        deadline = time.monotonic() + 120  # run until telemetry has 1000 rows (however fast the machine is), then kill
+        while not tel.exists() or tel.read_text().count("\n") < 1100:
+            assert time.monotonic() < deadline and fw.poll() is None
+            time.sleep(0.2)
         fw.send_signal(signal.SIGKILL)
         fw.wait(10)
-    finally:
-        for p in (rig, fw):
-            if p.poll() is None:
-                p.kill()
-            p.communicate(timeout=30)
     frames = list(can.LogReader(str(log)))  # every line parses
     assert len(frames) > 1000 and frames[-1].timestamp >= frames[0].timestamp
     rows = list(csv.reader(open(tel)))
@@ -174,18 +190,8 @@ def test_odrive_rig_and_firmware_processes_regulate_and_stop_in_idle(remote_bus,
     rig = flexrig("rig", "--rig", "examples/odrive.toml", *remote_bus, "--summary", str(summary), "--idle-exit", "3")
     fw = flexrig("firmware", "--rig", "examples/odrive.toml", "--node-id", "3", "--torque-cap", "10", *remote_bus, "--duration", "3",
                  "--log", str(tmp_path / "fw.log"))
-    try:
-        deadline = time.monotonic() + 60
-        while (st := ctl(remote_bus, "status", timeout=1.0)).returncode != 0:
-            assert time.monotonic() < deadline, st.stderr
-        armed = ctl(remote_bus, "arm")
-        assert armed.returncode == 0, armed.stdout + armed.stderr
-        fw_out, fw_err = fw.communicate(timeout=180)
-        rig.communicate(timeout=60)
-    finally:
-        for p in (rig, fw):
-            if p.poll() is None:
-                p.kill()
+    with reaping(rig, fw):
+        fw_out, fw_err = arm_and_finish(remote_bus, rig, fw)
     assert fw.returncode == 0, fw_err
     assert json.loads(fw_out)["final_state"] == "RUNNING"
     s = json.loads(summary.read_text())
@@ -201,19 +207,12 @@ def test_odrive_rig_and_firmware_processes_regulate_and_stop_in_idle(remote_bus,
 def test_odrive_firmware_without_a_torque_limit_refuses_to_arm_and_a_signal_stops_it_safely(remote_bus, tmp_path, sig):
     rig = flexrig("rig", "--rig", "examples/odrive-factory.toml", "--realtime", *remote_bus, "--idle-exit", "30")
     fw = flexrig("firmware", "--rig", str(no_limit(tmp_path)), "--realtime", *remote_bus, "--log", str(tmp_path / "fw.log"))
-    try:
-        deadline = time.monotonic() + 60
-        while ctl(remote_bus, "status", timeout=1.0).returncode != 0:
-            assert time.monotonic() < deadline
+    with reaping(rig, fw):
+        answering(remote_bus)
         r = ctl(remote_bus, "arm")
         assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_NOT_READY"
         fw.send_signal(sig)
         out, err = fw.communicate(timeout=30)
-    finally:
-        for p in (rig, fw):
-            if p.poll() is None:
-                p.kill()
-            p.communicate(timeout=30)
     assert fw.returncode == 128 + sig, err
     assert "arm refused: no torque limit is set" in err and f"interrupted by {sig.name}" in err
     assert json.loads(out)["final_state"] == "IDLE"
@@ -235,18 +234,8 @@ def test_cia402_rig_and_firmware_processes_regulate_and_stop_the_drive(remote_bu
     summary = tmp_path / "rig.json"
     rig = flexrig("rig", "--rig", "examples/cia402.toml", *remote_bus, "--summary", str(summary), "--idle-exit", "3")
     fw = flexrig("firmware", "--rig", "examples/cia402.toml", *remote_bus, "--duration", "3", "--log", str(tmp_path / "fw.log"))
-    try:
-        deadline = time.monotonic() + 60
-        while (st := ctl(remote_bus, "status", timeout=1.0)).returncode != 0:
-            assert time.monotonic() < deadline, st.stderr
-        armed = ctl(remote_bus, "arm")
-        assert armed.returncode == 0, armed.stdout + armed.stderr
-        fw_out, fw_err = fw.communicate(timeout=180)
-        rig.communicate(timeout=60)
-    finally:
-        for p in (rig, fw):
-            if p.poll() is None:
-                p.kill()
+    with reaping(rig, fw):
+        fw_out, fw_err = arm_and_finish(remote_bus, rig, fw)
     assert fw.returncode == 0, fw_err
     assert json.loads(fw_out)["final_state"] == "RUNNING"
     s = json.loads(summary.read_text())

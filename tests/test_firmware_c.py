@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import random
 import subprocess
-import time
 
 import pytest
 from hypothesis import given, settings
@@ -26,7 +25,7 @@ from flexrig.cli import build_parser, rig_from_args  # noqa: E402
 from hal.codec import Codec, profile2_crc  # noqa: E402
 from rig.injection import KINDS, Injection  # noqa: E402
 from sim_plant.paper import CASES  # noqa: E402
-from tests.test_cross_process import ctl, flexrig, remote_bus  # noqa: E402,F401  (the cross-process fixtures)
+from tests.test_cross_process import answering, ctl, flexrig, reaping, remote_bus  # noqa: E402,F401  (the cross-process fixtures)
 
 
 def sim_rig(*args: str):
@@ -360,10 +359,8 @@ def test_firmware_process_engine_c_regulates_and_answers_the_operator(remote_bus
     summary = tmp_path / "rig.json"
     rig = flexrig("rig", *remote_bus, "--duration", "2", "--summary", str(summary))
     fw = flexrig("firmware", "--engine", "c", *remote_bus, "--duration", "2", "--log", str(tmp_path / "fw.log"))
-    try:
-        deadline = time.monotonic() + 60
-        while (st := ctl(remote_bus, "status", timeout=1.0)).returncode != 0:
-            assert time.monotonic() < deadline, st.stderr
+    with reaping(rig, fw):
+        answering(remote_bus)
         r = ctl(remote_bus, "setpoint", "9.0")  # outside the joint limits
         assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_VALUE"
         r = ctl(remote_bus, "arm")
@@ -372,10 +369,6 @@ def test_firmware_process_engine_c_regulates_and_answers_the_operator(remote_bus
         assert r.returncode == 1 and json.loads(r.stdout)["ConfigResult"] == "REJECTED_STATE", r.stdout + r.stderr
         fw_out, fw_err = fw.communicate(timeout=180)
         rig.communicate(timeout=60)
-    finally:
-        for p in (rig, fw):
-            if p.poll() is None:
-                p.kill()
     assert fw.returncode == 0, fw_err
     f = json.loads(fw_out)
     assert f["final_state"] == "RUNNING" and f["frames_dropped"] == 0 and f["frames_received"] > 1000

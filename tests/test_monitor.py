@@ -18,7 +18,7 @@ from flexrig.simrun import make_driver_profile, run_embedded
 from hal.codec import Codec
 from hal.lockstep_bus import LockstepBus
 
-from .test_cross_process import ctl, flexrig, remote_bus  # noqa: F401  (the python-can-remote fixture)
+from .test_cross_process import answering, ctl, flexrig, reaping, remote_bus  # noqa: F401  (the python-can-remote fixture)
 
 ROOT = Path(__file__).resolve().parents[1]
 RIGS = {"flexrig": load_rig(None), "odrive": load_rig(ROOT / "examples" / "odrive.toml")}
@@ -107,20 +107,11 @@ def test_monitor_command_headless_beside_the_rig_and_firmware_processes(remote_b
     rig = flexrig("rig", "--rig", "examples/odrive.toml", *remote_bus, "--idle-exit", "3")
     fw = flexrig("firmware", "--rig", "examples/odrive.toml", *remote_bus, "--duration", "2", "--telemetry", str(tel))
     mon = flexrig("monitor", "--rig", "examples/odrive.toml", *remote_bus, "--out", str(out), "--duration", "25")
-    try:
-        import time
-
-        deadline = time.monotonic() + 60
-        while (st := ctl(remote_bus, "status", timeout=1.0)).returncode != 0:
-            assert time.monotonic() < deadline, st.stderr
+    with reaping(rig, fw, mon):
+        answering(remote_bus)
         assert ctl(remote_bus, "arm").returncode == 0
         fw_out, fw_err = fw.communicate(timeout=180)
         mon_out, mon_err = mon.communicate(timeout=120)
-    finally:
-        for p in (rig, fw, mon):
-            if p.poll() is None:
-                p.kill()
-            p.communicate(timeout=30)
     assert fw.returncode == 0 and mon.returncode == 0, fw_err + mon_err
     assert json.loads(fw_out)["final_state"] == "RUNNING"
     rows = list(csv.DictReader(open(out / "monitor.csv")))

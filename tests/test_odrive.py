@@ -22,6 +22,7 @@ from hal.codec import E2EReceiver
 from hal.drivers import DriverSetup, DriverSetupError, Mounting, codec_for
 from hal.drivers.odrive import choice, choices, flag_names
 from rig.injection import parse_injection
+from tests.oracles import assert_regulates_alike, running_index
 
 EXAMPLE = "examples/odrive.toml"
 RIG = load_rig(EXAMPLE)
@@ -132,10 +133,6 @@ def flexrig_run():
     return run_embedded(FLEX, 4.0)
 
 
-def start_index(r) -> int:
-    return next(i for i, rec in enumerate(r.firmware.records) if rec.state == State.RUNNING)
-
-
 @pytest.mark.parametrize("firmware,mounting", [("0.6", KT), ("0.6", {"gear_ratio": 12.5, "direction": -1, "encoder_zero_turns": 3.7,
                                                                      "torque_constant_nm_per_a": 0.08}), ("0.5", KT)])
 def test_regulation_through_the_odrive_matches_the_flexrig_profile(flexrig_run, firmware, mounting):
@@ -148,20 +145,9 @@ def test_regulation_through_the_odrive_matches_the_flexrig_profile(flexrig_run, 
                          "firmware": {"torque_limit_nm": 10.0}})
     r = run_embedded(rig, 4.0)
     assert r.firmware.state is State.RUNNING and r.firmware.faults == Fault.NONE
-    a, b = start_index(flexrig_run), start_index(r)
+    a, b = running_index(flexrig_run), running_index(r)
     assert a == FLEX.firmware.zero_ticks and a <= b <= a + 102  # after the zeroing, and the first Heartbeat (factory 100 ms cycle) showing closed loop
-    n = min(len(flexrig_run.firmware.records) - a, len(r.firmware.records) - b)
-    th_f = np.array([rec.theta_rad for rec in flexrig_run.firmware.records[a:a + n]])
-    th_o = np.array([rec.theta_rad for rec in r.firmware.records[b:b + n]])
-    tau_f = np.array([rec.tau_nm for rec in flexrig_run.firmware.records[a:a + n]])
-    tau_o = np.array([rec.tau_nm for rec in r.firmware.records[b:b + n]])
-    c = FLEX.codec()
-    enc, vel, tq = (c.resolution(m, s) for m, s in (("MotorFeedback", "EncoderAngle"), ("MotorFeedback", "HubVelocity"), ("TorqueCommand", "TorqueCmd")))
-    g = FLEX.firmware.gains
-    # the two differ by the flexrig DBC's quantization only (ODrive's signals are float32): the hub
-    # angle by about one encoder step, the torque by what the PD makes of one angle and one velocity step
-    assert np.max(np.abs(th_f - th_o)) < enc
-    assert np.max(np.abs(tau_f - tau_o)) < 2 * (g.kp_nm_per_rad * enc + g.kv_nms_per_rad * vel) + tq
+    assert_regulates_alike(flexrig_run, r, FLEX.codec(), FLEX.firmware.gains)
     assert abs(r.trajectory.theta[-1] - 0.5) < 2e-3
 
 
@@ -169,7 +155,7 @@ def test_the_odrive_rig_applies_torque_only_in_closed_loop_torque_control():
     r = run_embedded(RIG, 0.2)
     drv = r.rig.driver
     assert drv.axis_state == AXIS_CLOSED_LOOP and drv.enabled and drv.axis_error == 0
-    k = start_index(r)
+    k = running_index(r)
     tau_applied = np.array(r.history.tau)
     assert np.all(tau_applied[:k - 1] == 0.0) and np.any(tau_applied[k + 1:] != 0.0)
 
