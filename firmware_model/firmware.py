@@ -11,6 +11,7 @@ from enum import IntEnum
 from typing import NamedTuple
 
 from .config import ConfigError, FirmwareConfig, Gains
+from .experiment import ExperimentSpec, breach, excitation
 from .faults import LATCHING, Fault, explain
 from .law import LawOutput, LawState, Measurement, control_step
 from .states import Event, State, next_state
@@ -46,13 +47,15 @@ class Command(NamedTuple):
 class Request:
     """An operator request as plain values (the hal decodes frames into these).
 
-    kind: 'arm', 'disarm', 'reset', 'estop', 'setpoint' (value in rad) or 'gains' (kp, kv, kf)."""
+    kind: 'arm', 'disarm', 'reset', 'estop', 'setpoint' (value in rad), 'gains' (kp, kv, kf) or
+    'experiment' (experiment: the spec; None when the frame names no experiment the DBC defines)."""
 
     kind: str
     value: float = math.nan
     kp: float = math.nan
     kv: float = math.nan
     kf: tuple[float, ...] = ()
+    experiment: ExperimentSpec | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,6 +85,7 @@ class CommandResult(IntEnum):
     REJECTED_VALUE = 2  # value invalid (out of limits, non-finite, ...)
     REJECTED_CAUSE_PRESENT = 3  # reset refused: the fault's cause is still there
     REJECTED_NOT_READY = 4  # arm refused: an input is stale or invalid, the driver reports an error or is not ready, or no torque limit
+    REJECTED_UNSUPPORTED = 5  # this firmware does not implement the request (the C firmware's answer to an experiment)
 
 
 class Firmware:
@@ -114,7 +118,10 @@ class Firmware:
         self._ticked = False
         self._armed_at: float | None = None  # loop time of the first tick in ARMED
         self.running_since: float | None = None  # loop time of the first RUNNING tick since the last arm
-        self.refusal = ""  # why the last arm request was refused ('' if it was not)
+        self.refusal = ""  # why the last arm (or experiment) request was refused ('' if it was not)
+        self.experiment: ExperimentSpec | None = None  # the experiment requested or running (None: regulation)
+        self.experiment_outcome = ""  # how the last experiment ended: 'completed', or why it stopped
+        self._exp_theta0 = math.nan  # the hub angle at the experiment's first RUNNING tick
         self._plausible_theta = config.limits.plausible_theta_rad
         drift_ticks = max(1, int(round(config.drift_window_s * config.rate_hz)))
         self.zeroing = Zeroing(self.gains.channels, config.zero_ticks, drift_ticks, config.zero_max_velocity_rad_s)
@@ -196,6 +203,48 @@ class Firmware:
     def disarm(self) -> CommandResult:
         return self._event(Event.DISARM)
 
+    def start_experiment(self, spec: ExperimentSpec | None) -> CommandResult:
+        """An identification experiment (firmware_model/experiment.py), IDLE only: the request
+        is checked against the Limits and the hub's angle (REJECTED_VALUE, refusal says why), then
+        the firmware arms as for `arm` (the same checks and tare) and, once RUNNING, commands the
+        excitation instead of the law, under every check of RUNNING; back to IDLE at its end or
+        when it would leave its envelope (experiment_outcome says which)."""
+        if self.state is not State.IDLE:
+            return self._answer(CommandResult.REJECTED_STATE)
+        if spec is None:
+            return self._refuse_value("the request names no experiment the DBC defines")
+        why = spec.problem(self.config.limits, self._last_theta, self.config.rate_hz)
+        if why:
+            return self._refuse_value(why)
+        result = self.arm()
+        if result is CommandResult.ACCEPTED:
+            self.experiment, self.experiment_outcome, self._exp_theta0 = spec, "", math.nan
+        return result
+
+    def _refuse_value(self, reason: str) -> CommandResult:
+        self.refusal = reason
+        return self._answer(CommandResult.REJECTED_VALUE)
+
+    def _experiment_torque(self, t: float, inp: Inputs) -> float:
+        """This RUNNING tick's experiment torque; at its end or at a breach of its envelope the
+        firmware disarms (IDLE) and the torque is 0 from this tick."""
+        spec = self.experiment
+        if self._exp_theta0 != self._exp_theta0:
+            self._exp_theta0 = inp.theta_rad
+        elapsed = t - self.running_since
+        if elapsed >= spec.duration_s - 1e-12:
+            return self._end_experiment("completed")
+        g = self.gains
+        tau = excitation(spec, elapsed, inp.theta_rad, inp.thetadot_rad_s, self._exp_theta0, g.kp_nm_per_rad, g.kv_nms_per_rad)
+        why = breach(spec, tau, inp.theta_rad, self._exp_theta0)
+        return self._end_experiment(why) if why else tau
+
+    def _end_experiment(self, outcome: str) -> float:
+        self.experiment_outcome = outcome
+        self.experiment = None
+        self.state = next_state(self.state, Event.DISARM)
+        return 0.0
+
     def estop(self) -> CommandResult:
         self.faults |= Fault.ESTOP
         return self._event(Event.ESTOP)
@@ -242,6 +291,8 @@ class Firmware:
             return simple[req.kind]()
         if req.kind == "setpoint":
             return self.set_setpoint(req.value)
+        if req.kind == "experiment":
+            return self.start_experiment(req.experiment)
         if req.kind == "gains":
             if len(req.kf) != len(self.gains.channels):
                 return self._answer(CommandResult.REJECTED_VALUE)
@@ -409,7 +460,10 @@ class Firmware:
         f = inp.f if inp is not None and len(inp.f) == n else (math.nan,) * n  # wrong shape: no channel usable
         if z.shift:
             f = tuple(v - o for v, o in zip(f, z.offsets))
-        if self.state is State.RUNNING:
+        if self.state is State.RUNNING and self.experiment is not None:
+            z.watch(inp.thetadot_rad_s, f, not any(problems))
+            tau = self._experiment_torque(t, inp)
+        elif self.state is State.RUNNING:
             z.watch(inp.thetadot_rad_s, f, not any(problems))
             meas = Measurement(inp.theta_rad, inp.thetadot_rad_s, f)
             self.law_state, out = control_step(
@@ -420,6 +474,10 @@ class Firmware:
                 tau = out.tau_nm
             else:
                 self._fault(Fault.TORQUE_INVALID)
+        if self.experiment is not None and self.state not in (State.ARMED, State.RUNNING):  # a fault, an E-stop, a disarm
+            self.experiment_outcome = "arming was refused: " + self.refusal if self.state is State.IDLE and self.running_since is None \
+                else f"stopped in {self.state.name}"
+            self.experiment = None
         self.last_output = out
         self._last_tau = tau
         shown = self.faults | self.channel_flags if self.channel_flags else self.faults

@@ -8,6 +8,7 @@ import time
 from typing import Callable
 
 from firmware_model import Command, CommandResult, Inputs, Request, Status
+from firmware_model.experiment import ExperimentSpec
 
 from .bus import Port, Schedule
 from .drivers import DriverProfile, DriverSetup, FlexrigDriver
@@ -34,6 +35,7 @@ class FirmwareBus:
         # OperatorCommand.Request's value table: code -> request kind ('none' is a no-op: an echo ping)
         choices = port.codec.spec("OperatorCommand").message.get_signal_by_name("Request").choices
         self.request_kinds = {int(k): str(v).lower() for k, v in choices.items()}
+        self.experiment_kinds = experiment_kinds(codec)
         self.op_counter_echo = 0
         self.bus_fault_ticks = bus_fault_ticks  # this many ticks in a row with the command unsent -> bus fault
         self.failed_ticks = 0
@@ -89,6 +91,8 @@ class FirmwareBus:
                 res = self.handle(Request(kind, value=float(v["Setpoint"])))
                 if kind == "reset" and res is CommandResult.ACCEPTED:
                     self.driver.clear_errors(self.port, t)
+        elif name == EXPERIMENT_MESSAGE:
+            self.handle(Request("experiment", experiment=experiment_spec(self.experiment_kinds, v)))
         elif name == "GainConfigKf":
             self._staged_kf = tuple(float(v[sig]) for sig in self._staged_signals)
         elif name == "GainConfig":
@@ -132,3 +136,30 @@ def status_values(name: str, st: Status, slots: dict[str, list[str]]) -> dict[st
 def per_channel(signals: list[str], values: tuple[float, ...]) -> dict[str, float]:
     """values[i] into signals[i], NaN (not available) where the rig has no channel i."""
     return {sig: values[i] if i < len(values) else math.nan for i, sig in enumerate(signals)}
+
+
+# ---- experiments (issue 18) -----------------------------------------------------------------
+EXPERIMENT_MESSAGE = "ExperimentRequest"
+# ExperimentSpec field -> ExperimentRequest signal (the kind is the Experiment signal's value table)
+EXPERIMENT_SIGNALS = {"amplitude": "Amplitude", "torque_envelope_nm": "TorqueEnvelope", "angle_envelope_rad": "AngleEnvelope",
+                      "duration_s": "Duration", "f_low_hz": "FreqLow", "f_high_hz": "FreqHigh"}
+
+
+def experiment_kinds(codec) -> dict[int, str]:
+    """ExperimentRequest.Experiment's value table: code -> kind ('none' is no experiment)."""
+    sig = codec.spec(EXPERIMENT_MESSAGE).message.get_signal_by_name("Experiment")
+    return {int(k): str(v).lower() for k, v in sig.choices.items()}
+
+
+def experiment_spec(kinds: dict[int, str], v: dict) -> ExperimentSpec | None:
+    """The decoded frame as a spec (None: a code that names no experiment; the firmware refuses it)."""
+    kind = kinds.get(int(v["Experiment"]), "none")
+    if kind == "none":
+        return None
+    return ExperimentSpec(kind, **{field: float(v[sig]) for field, sig in EXPERIMENT_SIGNALS.items()})
+
+
+def experiment_values(codec, spec: ExperimentSpec) -> dict[str, float]:
+    """The frame's signals for a spec (the operator's side; encode refuses what does not fit)."""
+    code = next(k for k, name in experiment_kinds(codec).items() if name == spec.kind)
+    return {"Experiment": code, **{sig: getattr(spec, field) for field, sig in EXPERIMENT_SIGNALS.items()}}

@@ -114,6 +114,8 @@ static void dispatch(fw_t *fw, fw_time_t t, int msg, const fw_frame_t *fr)
         fw->staged_kf_set = true;
     } else if (msg == FWG_MSG_GAIN_CONFIG) {
         gain_config(fw, fr->data, fr->len);
+    } else if (msg == FWG_MSG_EXPERIMENT_REQUEST) {
+        fw_req_unsupported(fw); /* identification experiments (issue 18) run in the Python model only: refused by name */
     }
 }
 

@@ -223,6 +223,11 @@ uint8_t fw_req_invalid(fw_t *fw)
     return answer(fw, FWG_RESULT_REJECTED_VALUE);
 }
 
+uint8_t fw_req_unsupported(fw_t *fw)
+{
+    return answer(fw, FWG_RESULT_REJECTED_UNSUPPORTED);
+}
+
 uint16_t fw_shown_faults(const fw_t *fw)
 {
     return (uint16_t)(fw->faults | fw->channel_flags);

@@ -19,6 +19,7 @@ uint8_t fw_req_setpoint(fw_t *fw, fw_real_t theta_f, fw_wide_t wide);
 uint8_t fw_req_gains(fw_t *fw, fw_real_t kp, fw_real_t kv, const fw_real_t *kf, unsigned n_kf);
 uint8_t fw_req_zero(fw_t *fw);
 uint8_t fw_req_invalid(fw_t *fw);
+uint8_t fw_req_unsupported(fw_t *fw); /* a request this firmware does not implement (an experiment) */
 
 /* faults | channel_flags: what FwStatus shows */
 uint16_t fw_shown_faults(const fw_t *fw);
