@@ -188,6 +188,8 @@ def cmd_sim(a) -> int:
 
 
     rig = rig_from_args(a)
+    if a.experiment:
+        return cmd_sim_experiments(a, rig)
     injections = tuple(parse_injection(f) for f in a.fault)
     if a.direct and a.driver is not None:
         raise UsageError("--driver chooses the CAN rig's motor driver protocol; --direct has no bus")
@@ -218,6 +220,26 @@ def cmd_sim(a) -> int:
     with writing(out, "the run's summary and plot"):
         write_outputs(out, run, summ)
     print_summary(summ, a.json)
+    return 0
+
+
+def cmd_sim_experiments(a, rig) -> int:
+    """`flexrig sim --experiment ...`: the identification experiments on the CAN rig, logged."""
+    from .experiments import parse_experiment, run_experiments
+    from .outputs import output_dir, writing
+
+    if a.direct or a.fault or a.engine not in ("auto",):
+        raise UsageError("--experiment runs on the CAN rig with the Python firmware (the C firmware refuses experiments): "
+                         "leave out --direct, --fault and --engine")
+    specs = [s for text in a.experiment for s in parse_experiment(text)]
+    out = output_dir(a.out or fresh_out_dir(), "--out")
+    run = run_experiments(rig, specs, out / "can.log")
+    summ = {"experiments": run.experiments, "final_state": run.final_state, "wall_s": round(run.wall_s, 3), "log": str(out / "can.log")}
+    with writing(out, "the run's summary"):
+        (out / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
+    print(json.dumps(summ) if a.json else "\n".join(
+        f"{e['kind']:8s} {e.get('result', '?'):22s} {e.get('started_s', '-')!s:>8} .. {e.get('ended_s', '-')!s:>8} s  {e.get('outcome', '')}"
+        for e in run.experiments) + f"\nlog {out / 'can.log'}")
     return 0
 
 
@@ -379,6 +401,47 @@ def cmd_firmware(a) -> int:
     return report_node(out)
 
 
+def setpoint_or_kind(text: str):
+    """ctl's value: a setpoint in rad, or an experiment's kind (`flexrig ctl experiment step`)."""
+    from firmware_model.experiment import KINDS
+
+    return text if text in KINDS else number(text)
+
+
+def cmd_ctl_experiment(a) -> int:
+    """`flexrig ctl experiment step|chirp|release [--amplitude ...]`: checked here against the
+    firmware's own rule (with the rig file's limits when given) and the frame's ranges, then sent."""
+    from firmware_model.experiment import KINDS, ExperimentSpec
+    from hal.bus import open_bus
+    from hal.codec import Codec
+    from hal.firmware_io import EXPERIMENT_MESSAGE, experiment_values
+
+    from .ctl import Operator, status_fields
+    from .experiments import DEFAULTS
+    from .rigfile import load_rig
+
+    if not isinstance(a.value, str):
+        raise UsageError(f"experiment needs its kind, one of {', '.join(KINDS)}, e.g. `flexrig ctl experiment chirp`")
+    d = DEFAULTS[a.value]
+    given = {"amplitude": a.amplitude, "torque_envelope_nm": a.torque_envelope, "angle_envelope_rad": a.angle_envelope,
+             "duration_s": a.exp_duration, "f_low_hz": a.f_low, "f_high_hz": a.f_high}
+    spec = ExperimentSpec(a.value, **{k: d[k] if v is None else v for k, v in given.items()})
+    rig = load_rig(a.rig) if a.rig else None
+    codec = Codec()
+    for sig, v in experiment_values(codec, spec).items():
+        codec.check_range(EXPERIMENT_MESSAGE, sig, v)
+    with open_bus(a) as bus, Operator(bus, codec) as op:
+        if rig is not None:  # the firmware's rule with the rig file's limits, around the hub angle it reports
+            theta = float(op.status(a.timeout)["FwStatus"]["HubAngleFw"])
+            why = spec.problem(rig.firmware.limits, theta, rig.run.rate_hz)
+            if why:
+                raise UsageError(why)
+        latest = op.experiment(spec, a.timeout)
+    st = status_fields(op.codec, latest)
+    print(json.dumps(st) if a.json else "\n".join(f"{k:16s} {v}" for k, v in st.items()))
+    return 0 if st.get("ConfigResult") == "ACCEPTED" else 1
+
+
 def cmd_ctl(a) -> int:
     from hal.bus import open_bus
     from hal.codec import Codec
@@ -386,6 +449,12 @@ def cmd_ctl(a) -> int:
     from .ctl import Operator, check_gains, check_setpoint, status_fields
     from .rigfile import load_rig
 
+    if a.action == "experiment":
+        return cmd_ctl_experiment(a)
+    if any(getattr(a, k) is not None for k in ("amplitude", "torque_envelope", "angle_envelope", "exp_duration", "f_low", "f_high")):
+        raise UsageError("--amplitude, --torque-envelope, --angle-envelope, --duration, --f-low and --f-high go with `flexrig ctl experiment`")
+    if isinstance(a.value, str):
+        raise UsageError(f"{a.action}: {a.value!r} is an experiment's kind (`flexrig ctl experiment {a.value}`)")
     if a.action == "setpoint" and a.value is None:
         raise UsageError("setpoint needs a value in rad, e.g. `flexrig ctl setpoint 0.5`")
     if a.action != "setpoint" and a.value is not None:
@@ -534,6 +603,9 @@ def build_parser() -> Parser:
     s.add_argument("--driver", choices=sorted(PROFILES), help="motor driver protocol of the simulated rig (default flexrig)")
     s.add_argument("--node-id", type=integer, help="the driver's CAN node ID (odrive 0-62, cia402 1-127; default 3)")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
+    s.add_argument("--experiment", action="append", default=[], metavar="KIND[:K=V,...]",
+                   help="run identification experiments instead of regulating (repeatable; KIND step, chirp, release or all; "
+                        "K amplitude, torque, angle, duration, f_low, f_high); the log is what `flexrig identify` reads")
     add_log_split_options(s)
     s.add_argument("--fault", action="append", default=[], metavar="KIND@S[:D]",
                    help="inject a fault at S seconds (for D seconds); repeatable. KIND: " + ", ".join(sorted(KINDS)))
@@ -591,9 +663,15 @@ def build_parser() -> Parser:
 
     add_monitor_parser(sub)
 
-    c = sub.add_parser("ctl", help="operator host: arm, disarm, setpoint X, estop, reset, status, gains, zero")
-    c.add_argument("action", choices=["arm", "disarm", "setpoint", "estop", "reset", "status", "gains", "zero"])
-    c.add_argument("value", nargs="?", type=number, help="setpoint in rad")
+    c = sub.add_parser("ctl", help="operator host: arm, disarm, setpoint X, estop, reset, status, gains, zero, experiment KIND")
+    c.add_argument("action", choices=["arm", "disarm", "setpoint", "estop", "reset", "status", "gains", "zero", "experiment"])
+    c.add_argument("value", nargs="?", type=setpoint_or_kind, help="setpoint in rad; experiment: step, chirp or release")
+    c.add_argument("--amplitude", type=number, help="experiment: step in rad, chirp/release torque in N m")
+    c.add_argument("--torque-envelope", type=number, metavar="NM", help="experiment: stop beyond this torque (<= torque_limit_nm)")
+    c.add_argument("--angle-envelope", type=number, metavar="RAD", help="experiment: stop beyond this angle from the start")
+    c.add_argument("--duration", dest="exp_duration", type=number, metavar="S", help="experiment: seconds")
+    c.add_argument("--f-low", type=number, metavar="HZ", help="chirp: start frequency")
+    c.add_argument("--f-high", type=number, metavar="HZ", help="chirp: end frequency; release: the doublet's bandwidth")
     c.add_argument("--kp", type=number, help="gains: N m/rad")
     c.add_argument("--kv", type=number, help="gains: N m s/rad")
     c.add_argument("--kf", type=number, action="append", help="gains: one per channel, in channel order (IDLE only)")

@@ -134,6 +134,26 @@ class Operator:
             raise CtlTimeout(f"the firmware did not finish zeroing within {timeout_s} s") from None
         return self.status(timeout_s)
 
+    def experiment(self, spec, timeout_s: float = 2.0) -> dict[str, dict]:
+        """Ask for an identification experiment (IDLE only; firmware_model/experiment.py) and
+        report the answer.  ExperimentRequest has no counter echo and must not be repeated (a
+        second copy would reach the firmware in ARMED): it goes once; if the status after it
+        shows the firmware neither live nor answering with a refusal, that frame met the last
+        counter the firmware saw (a fresh ctl process starts at 0) and was dropped as a repeat,
+        so it goes once more with the next counter."""
+        from hal.firmware_io import EXPERIMENT_MESSAGE, experiment_values
+
+        values = experiment_values(self.codec, spec)
+        for _ in range(2):
+            self._pump(lambda n, v: n == "FwStatus", timeout_s)
+            self.port.send(EXPERIMENT_MESSAGE, values)
+            seen = [0]
+            self._pump(lambda n, v: n == "FwStatus" and (seen.__setitem__(0, seen[0] + 1) or seen[0] >= 2), timeout_s)
+            st = status_fields(self.codec, self.latest)
+            if st.get("FwState") in ("ARMED", "RUNNING") or st.get("ConfigResult") != "ACCEPTED":
+                break
+        return self.status(timeout_s)
+
     def describe_result(self, latest: dict[str, dict]) -> str:
         return status_fields(self.codec, latest).get("ConfigResult", "")
 
