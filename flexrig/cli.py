@@ -521,6 +521,31 @@ def cmd_sweep(a) -> int:
     return 0
 
 
+def cmd_identify(a) -> int:
+    """`flexrig identify LOG [--rig RIG] --out DIR`: the plant from a log of the firmware's experiments."""
+    import time as _t
+
+    from .identify import identified_toml, identify, write_report
+    from .outputs import output_dir, writing
+    from .rigfile import load_rig
+
+    rig = load_rig(a.rig)
+    log = Path(a.log)
+    out = output_dir(a.out, "--out")
+    t0 = _t.perf_counter()
+    idf = identify(log, rig)
+    wall = _t.perf_counter() - t0
+    with writing(out, "identified.toml and the report"):
+        (out / "identified.toml").write_text(identified_toml(idf, rig, log))
+        write_report(out, idf, rig, log, wall)
+    fit = idf.fit
+    summ = {"experiments": [r.kind for r in idf.recs], "modes_hz": [round(float(f), 5) for f in idf.modes.f_hz],
+            **{p.key: {"value": float(f"{v:.6g}"), "uncertainty": float(f"{3 * s:.3g}")} for p, v, s in zip(fit.params, fit.values, fit.std)},
+            "wall_s": round(wall, 3), "rig_file": str(out / "identified.toml"), "report": str(out / "report.md")}
+    print(json.dumps(summ) if a.json else "\n".join(f"{k:38s} {v}" for k, v in summ.items()))
+    return 0
+
+
 def cmd_firmware_c(a) -> int:
     """Build the C firmware for the host and the Cortex-M4F, run the target on a recorded vector
     under QEMU and report its size, stack and instructions per tick."""
@@ -648,6 +673,13 @@ def build_parser() -> Parser:
     w.add_argument("--out", default="sweep-out", help="output folder (default ./sweep-out)")
     w.add_argument("--json", action="store_true")
     w.set_defaults(func=cmd_sweep)
+
+    idp = sub.add_parser("identify", help="the plant (EI, rho, tip mass, hub inertia, damping, gauge gains) from a log of the firmware's experiments")
+    idp.add_argument("log", help="a CAN log python-can reads (.log candump, .blf, .asc) of `flexrig ctl experiment` runs")
+    idp.add_argument("--rig", help="the rig file: geometry, sensors and the starting values (default: the paper's)")
+    idp.add_argument("--out", default="identify-out", help="output folder (default ./identify-out)")
+    idp.add_argument("--json", action="store_true")
+    idp.set_defaults(func=cmd_identify)
 
     fc = sub.add_parser("firmware-c", help="build the C firmware (host and Cortex-M4F), run the target under QEMU: size, stack, instructions per tick")
     fc.add_argument("--seconds", type=positive_float, default=2.0, help="simulated seconds of the recorded kf500 vector (default 2)")

@@ -63,6 +63,54 @@ class BusConfig:
         check_count("bitrate", self.bitrate, 1, unit="bit/s")
 
 
+def _floats(name: str, v, allow_empty: bool = True) -> tuple[float, ...]:
+    if not isinstance(v, (list, tuple)) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+        raise ParameterError(f"{name} must be an array of numbers, got {v!r}")
+    for x in v:
+        check_positive(name, x, "", allow_zero=True)
+    return tuple(float(x) for x in v)
+
+
+@dataclass(frozen=True)
+class IdentificationInfo:
+    """What `flexrig identify` found besides the fitted values themselves ([plant], the gauges'
+    neutral_axis_m): each value's uncertainty (three standard deviations; 0: not identified, as
+    the paper's values are given) and the modes measured in the release experiment.  `flexrig
+    tune` checks its gains across these ranges; a simulation ignores them."""
+
+    log: str = ""
+    flexural_rigidity_nm2_uncertainty: float = 0.0
+    linear_density_kg_per_m_uncertainty: float = 0.0
+    tip_mass_kg_uncertainty: float = 0.0
+    hub_inertia_kgm2_uncertainty: float = 0.0
+    damping_ratio_uncertainty: float = 0.0
+    neutral_axis_m_uncertainty: tuple[float, ...] = ()  # per strain gauge
+    mode_frequencies_hz: tuple[float, ...] = ()
+    mode_frequency_uncertainties_hz: tuple[float, ...] = ()
+    mode_damping_ratios: tuple[float, ...] = ()
+    mode_damping_uncertainties: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.log, str):
+            raise ParameterError(f"log must be a string (the log identified from), got {self.log!r}")
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "log":
+                continue
+            if f.type.startswith("tuple"):
+                object.__setattr__(self, f.name, _floats(f.name, v))
+            else:
+                check_positive(f.name, v, "(the value's unit)", allow_zero=True)
+        n = len(self.mode_frequencies_hz)
+        for name in ("mode_frequency_uncertainties_hz", "mode_damping_ratios", "mode_damping_uncertainties"):
+            if len(getattr(self, name)) not in (0, n):
+                raise ParameterError(f"{name} must have one value per mode ({n}), got {len(getattr(self, name))}")
+
+    def plant_uncertainty(self, key: str) -> float:
+        """The uncertainty of a [plant] key (0: none stated)."""
+        return getattr(self, f"{key}_uncertainty", 0.0)
+
+
 @dataclass(frozen=True)
 class Rig:
     plant: BeamParams = BeamParams()
@@ -75,6 +123,7 @@ class Rig:
     accelerometer: AccelConfig = AccelConfig()
     bus: BusConfig = BusConfig()
     source: str = "<defaults>"
+    identification: IdentificationInfo = IdentificationInfo()
 
     def __post_init__(self) -> None:
         # The loop rate has one home, [run].rate_hz: the firmware runs at it (FirmwareConfig carries
@@ -236,7 +285,7 @@ def _driver(data, where: str, base: Path = Path(".")) -> DriverConfig:
     return driver
 
 
-TOP = {"plant", "model", "run", "firmware", "driver", "mounting", "strain_gauges", "accelerometer", "bus"}
+TOP = {"plant", "model", "run", "firmware", "driver", "mounting", "strain_gauges", "accelerometer", "bus", "identification"}
 
 
 def load_rig(path: str | Path | None, driver: dict | None = None, deploy: bool = False) -> Rig:
@@ -313,6 +362,7 @@ def rig_from_dict(data: dict, source: str = "<dict>", deploy: bool = False) -> R
         accelerometer=_table(AccelConfig, data.get("accelerometer", {}), f"{source} [accelerometer]"),
         bus=_table(BusConfig, data.get("bus", {}), f"{source} [bus]"),
         source=source,
+        identification=_table(IdentificationInfo, data.get("identification", {}), f"{source} [identification]"),
     )
     return validate(rig)
 
@@ -338,6 +388,9 @@ def validate(rig: Rig) -> Rig:
         raise RigFileError(f"{s} [firmware]: the CAN rig carries at most {len(gains)} channel gains "
                            f"({', '.join('.'.join(g) for g in gains)}), {len(rig.firmware.gains.channels)} channels given")
     rig.channel_sources()  # the wiring must exist
+    nu = len(rig.identification.neutral_axis_m_uncertainty)
+    if nu not in (0, len(rig.strain_gauges)):
+        raise RigFileError(f"{s} [identification]: neutral_axis_m_uncertainty has {nu} values for {len(rig.strain_gauges)} strain gauges")
     check_run_length(rig)
     return rig
 
