@@ -4,7 +4,8 @@ torque and angle envelope given in the request, under every check of RUNNING.
     step     a joint-PD step: tau = -kp (theta - (theta0 + A)) - kv thetadot     (A in rad)
     chirp    a torque chirp around the held angle: tau = -kp (theta - theta0) - kv thetadot
              + A sin(2 pi (f_low t + (f_high - f_low) t^2 / (2 T)))                  (A in N m)
-    release  a torque doublet, +A for 0.5 / f_high s then -A as long, then zero torque: the arm
+    release  a torque doublet, +A for 0.5 / f_high s (a whole number of loop periods, at least
+             one) then -A as long, then zero torque: the arm
              vibrates freely at the hub-beam frequencies, the hub free (its angular momentum
              returns to zero with the doublet)                                   (A in N m)
 
@@ -76,17 +77,19 @@ class ExperimentSpec:
         return ""
 
 
-def excitation(spec: ExperimentSpec, t: float, theta: float, thetadot: float, theta0: float, kp: float, kv: float) -> float:
-    """The torque the experiment asks for at t s after its start (before the envelope check)."""
+def excitation(spec: ExperimentSpec, t: float, theta: float, thetadot: float, theta0: float, kp: float, kv: float,
+               period: float) -> float:
+    """The torque the experiment asks for at t s after its start (before the envelope check), the
+    loop running every period s."""
     if spec.kind == "step":
         return -kp * (theta - (theta0 + spec.amplitude)) - kv * thetadot
     if spec.kind == "chirp":
         sweep = (spec.f_high_hz - spec.f_low_hz) * t * t / (2.0 * spec.duration_s)
         return -kp * (theta - theta0) - kv * thetadot + spec.amplitude * math.sin(2.0 * math.pi * (spec.f_low_hz * t + sweep))
-    half = 0.5 / spec.f_high_hz  # release
+    half = max(1, round(0.5 / (spec.f_high_hz * period))) * period - 0.5 * period  # release (ticks at 0, period, ...)
     if t < half:
         return spec.amplitude
-    if t < 2.0 * half:
+    if t < 2.0 * half + 0.5 * period:
         return -spec.amplitude
     return 0.0
 

@@ -235,7 +235,8 @@ class Firmware:
         if elapsed >= spec.duration_s - 1e-12:
             return self._end_experiment("completed")
         g = self.gains
-        tau = excitation(spec, elapsed, inp.theta_rad, inp.thetadot_rad_s, self._exp_theta0, g.kp_nm_per_rad, g.kv_nms_per_rad)
+        tau = excitation(spec, elapsed, inp.theta_rad, inp.thetadot_rad_s, self._exp_theta0, g.kp_nm_per_rad, g.kv_nms_per_rad,
+                         self.config.period_s)
         why = breach(spec, tau, inp.theta_rad, self._exp_theta0)
         return self._end_experiment(why) if why else tau
 

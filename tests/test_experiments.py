@@ -61,9 +61,10 @@ def test_an_experiment_runs_its_excitation_then_returns_to_idle(spec):
 
 
 def test_the_excitation_is_the_documented_one():
-    assert excitation(STEP, 0.0, 0.0, 0.0, 0.0, 10.0, 2.0) == pytest.approx(1.0)  # kp * A
-    assert excitation(CHIRP, 0.01, 0.0, 0.0, 0.0, 10.0, 2.0) == pytest.approx(0.5 * math.sin(2 * math.pi * (0.01 + 19 * 1e-4 / 1.0)))
-    assert [excitation(RELEASE, t, 0, 0, 0, 1, 1) for t in (0.0, 0.0124, 0.0126, 0.0251)] == [1.0, 1.0, -1.0, 0.0]
+    assert excitation(STEP, 0.0, 0.0, 0.0, 0.0, 10.0, 2.0, DT) == pytest.approx(1.0)  # kp * A
+    assert excitation(CHIRP, 0.01, 0.0, 0.0, 0.0, 10.0, 2.0, DT) == pytest.approx(0.5 * math.sin(2 * math.pi * (0.01 + 19 * 1e-4 / (2 * 0.5))))
+    doublet = [excitation(RELEASE, k * DT, 0, 0, 0, 1, 1, DT) for k in range(40)]  # 0.5 / 40 Hz = 12.5 periods: 12 up, 12 down
+    assert doublet == [1.0] * 12 + [-1.0] * 12 + [0.0] * 16
 
 
 @pytest.mark.parametrize("spec, needle", [
@@ -112,7 +113,8 @@ def test_leaving_the_envelope_stops_the_experiment_never_clips():
     assert slow.fw.start_experiment(ExperimentSpec("release", 2.0, 2.0, 0.01, 3.0, 0.0, 1.0)) is CommandResult.ACCEPTED
     slow.tick(1000)
     assert slow.fw.state is State.IDLE and "beyond the angle envelope 0.01" in slow.fw.experiment_outcome
-    assert abs(slow.theta) < 0.02
+    stop = max(i for i, t in enumerate(slow.torques) if t != 0.0) + 1
+    assert stop < 1000 and set(slow.torques[stop:]) == {0.0}  # torque off from the tick the hub left the envelope (it coasts)
 
 
 def test_every_running_check_applies_during_an_experiment():
