@@ -1,0 +1,150 @@
+"""`flexrig identify` (issue 18) on logs the project's own rig produced from a plant that is not the
+paper's, with sensor noise, quantisation and damping: every identified value lies within its
+stated uncertainty of the truth, the uncertainties are small enough to mean something, the rig
+file written loads; a log without the experiments it needs and bad input are one line, exit 2."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from flexrig.cli import main
+from flexrig.experiments import parse_experiment, run_experiments
+from flexrig.identify import fitted_parameters
+from flexrig.rigfile import load_rig
+
+TRUTH = """
+[plant]
+length_m = 0.8
+flexural_rigidity_nm2 = 2.6
+linear_density_kg_per_m = 0.13
+tip_mass_kg = 0.08
+hub_inertia_kgm2 = 0.35
+damping_ratio = 0.012
+
+[driver]
+velocity_noise_rad_s = 0.002
+
+[[strain_gauges]]
+location_m = 0.0
+neutral_axis_m = 0.0012
+noise_ustrain = 0.5
+adc_step_ustrain = 0.5
+
+[[strain_gauges]]
+location_m = 0.3
+neutral_axis_m = 0.0009
+noise_ustrain = 0.5
+adc_step_ustrain = 0.5
+
+[accelerometer]
+noise_m_s2 = 0.02
+"""
+# what the lab knows before identifying: the geometry and where the gauges are; the rest is the
+# paper's values (a start 30 % and more off)
+START = """
+[plant]
+length_m = 0.8
+
+[[strain_gauges]]
+location_m = 0.0
+adc_step_ustrain = 0.5
+
+[[strain_gauges]]
+location_m = 0.3
+adc_step_ustrain = 0.5
+"""
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    d = tmp_path_factory.mktemp("identify")
+    (d / "truth.toml").write_text(TRUTH)
+    (d / "start.toml").write_text(START)
+    truth = load_rig(d / "truth.toml")
+    specs = parse_experiment("step:duration=1.5") + parse_experiment("chirp:duration=5") + parse_experiment("release:duration=4")
+    run = run_experiments(truth, specs, d / "can.log")
+    assert [e["outcome"] for e in run.experiments] == ["completed"] * 3
+    return d, truth
+
+
+@pytest.fixture(scope="module")
+def identified(lab):
+    d, truth = lab
+    out = d / "out"
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["identify", str(d / "can.log"), "--rig", str(d / "start.toml"), "--out", str(out), "--json"]) == 0
+    return out, json.loads(buf.getvalue()), truth
+
+
+def test_every_identified_value_is_within_its_stated_uncertainty_of_the_truth(identified):
+    out, summ, truth = identified
+    for p in fitted_parameters(truth):
+        got = summ[p.key]
+        true = p.get(truth)
+        assert abs(got["value"] - true) <= got["uncertainty"], f"{p.key}: {got} against the truth {true}"
+        assert got["uncertainty"] < 0.05 * true, f"{p.key}: an uncertainty of {got['uncertainty']} says little"
+    start = load_rig(out.parent / "start.toml")
+    assert abs(start.plant.hub_inertia_kgm2 - truth.plant.hub_inertia_kgm2) > 0.1  # (the fit moved far from where it started)
+
+
+def test_the_modes_measured_are_the_plants(identified):
+    from flexrig.identify import model_modes
+
+    out, summ, truth = identified
+    f_true, z_true = model_modes(truth)
+    assert len(summ["modes_hz"]) >= 2
+    rig = load_rig(out / "identified.toml")
+    info = rig.identification
+    for f, u, ft in zip(info.mode_frequencies_hz, info.mode_frequency_uncertainties_hz, f_true):
+        assert abs(f - ft) <= u
+    for z, u, zt in zip(info.mode_damping_ratios, info.mode_damping_uncertainties, z_true):
+        assert abs(z - zt) <= u
+
+
+def test_the_identified_rig_file_loads_with_the_fitted_plant_and_its_uncertainties(identified):
+    out, summ, truth = identified
+    rig = load_rig(out / "identified.toml")
+    assert rig.plant.flexural_rigidity_nm2 == pytest.approx(summ["plant.flexural_rigidity_nm2"]["value"], rel=1e-5)
+    assert rig.strain_gauges[1].neutral_axis_m == pytest.approx(summ["strain_gauges[1].neutral_axis_m"]["value"], rel=1e-5)
+    assert rig.identification.tip_mass_kg_uncertainty == pytest.approx(summ["plant.tip_mass_kg"]["uncertainty"], rel=1e-2)
+    assert len(rig.identification.neutral_axis_m_uncertainty) == 2
+    report = (out / "report.md").read_text()
+    assert "| 1 |" in report and "RMS residual" in report
+    assert all((out / f).stat().st_size > 1000 for f in ("modes.png", "records.png", "residuals.png"))
+
+
+def test_a_log_without_a_release_is_refused_naming_it(tmp_path, capsys):
+    run_experiments(load_rig(None), parse_experiment("step:duration=0.5"), tmp_path / "step.log")
+    assert main(["identify", str(tmp_path / "step.log"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "lacks a release experiment" in err and "flexrig ctl experiment release" in err
+
+
+def test_a_log_of_a_regulation_run_is_refused_naming_both_experiments(tmp_path, capsys):
+    assert main(["sim", "--duration", "0.3", "--out", str(tmp_path), "--json"]) == 0
+    capsys.readouterr()
+    assert main(["identify", str(tmp_path / "can.log"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "lacks a release experiment" in err
+
+
+@pytest.mark.parametrize("content, name, needle", [
+    (None, "absent.log", "no such log file"),
+    (b"this is not a candump line\n", "garbage.log", "not a CAN log python-can reads"),
+    (b"\x00\x01\x02", "frames.xyz", "not a CAN log python-can reads"),
+    (b"", "empty.log", "holds no CAN frames"),
+    (b"(0.000000) can0 123#00\n", "foreign.log", "has no TorqueCommand, MotorFeedback, StrainSample, TipAccel frames"),
+])
+def test_bad_input_is_one_line_exit_2(tmp_path, capsys, content, name, needle):
+    p = tmp_path / name
+    if content is not None:
+        p.write_bytes(content)
+    assert main(["identify", str(p), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err, err
