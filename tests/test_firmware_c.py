@@ -390,3 +390,27 @@ def test_engine_c_without_a_compiler_is_one_line_exit_2(tmp_path):
     r = subprocess.run([sys.executable, "-m", "flexrig", "sim", "--engine", "c", "--duration", "0.1", "--out", str(tmp_path / "o")],
                        capture_output=True, text=True, env=env, timeout=120)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "C compiler" in r.stderr, r.stderr
+
+
+def test_an_experiment_request_is_refused_by_name_in_c_and_run_by_the_model():
+    """Issue 18's experiments run in the Python model only: the C firmware answers an
+    ExperimentRequest REJECTED_UNSUPPORTED (its own ConfigResult, by name) and stays IDLE with the
+    torque off, where the model accepts and arms.  Up to the request both send the same bytes."""
+    from hal.firmware_io import EXPERIMENT_MESSAGE, experiment_values
+    from firmware_model.experiment import ExperimentSpec
+
+    vec = recorded("kf500", sim_rig(), 2.0)
+    vec = dataclasses.replace(vec, ticks=[dataclasses.replace(tk, rx=list(tk.rx)) for tk in vec.ticks])
+    op = Codec()
+    op.set_counter("OperatorCommand", 1)  # the run's ARM at t = 0 was counter 0
+    vec.ticks[300].rx.append(operator_frames(op, "OperatorCommand", {"Request": 2, "Setpoint": 0.0}))  # disarm: IDLE
+    spec = ExperimentSpec("step", 0.1, 5.0, 0.5, 1.0)
+    vec.ticks[320].rx.append(operator_frames(op, EXPERIMENT_MESSAGE, experiment_values(op, spec)))
+    model_out, model_records = replay_model(vec)
+    c_out, c_records = replay_c(vec)
+    assert not first_difference(model_out[:320], c_out[:320], vec.ticks)
+    status = Codec().spec("FwStatus")
+    answer = lambda out: [str(status.message.decode(d)["ConfigResult"]) for k in range(321, 400) for fid, d in out[k] if fid == status.frame_id]  # noqa: E731
+    assert set(answer(c_out)) == {"REJECTED_UNSUPPORTED"} and answer(model_out)[0] == "ACCEPTED"
+    assert {r.state for r in c_records[321:]} == {1} and {r.tau for r in c_records[321:]} == {0.0}
+    assert 2 in {r.state for r in model_records[321:]}  # the model took it and armed (its tare then meets the recorded arm still swinging)
