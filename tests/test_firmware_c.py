@@ -406,11 +406,13 @@ def test_an_experiment_request_is_refused_by_name_in_c_and_run_by_the_model():
     vec.ticks[300].rx.append(operator_frames(op, "OperatorCommand", {"Request": 2, "Setpoint": 0.0}))  # disarm: IDLE
     spec = ExperimentSpec("step", 0.1, 5.0, 0.5, 1.0)
     vec.ticks[320].rx.append(operator_frames(op, EXPERIMENT_MESSAGE, experiment_values(op, spec)))
-    model_out, model_records = replay_model(vec)
+    said: list = []
+    model_out, model_records = replay_model(vec, said)
     c_out, c_records = replay_c(vec)
     assert not first_difference(model_out[:320], c_out[:320], vec.ticks)
     status = Codec().spec("FwStatus")
     answer = lambda out: [str(status.message.decode(d)["ConfigResult"]) for k in range(321, 400) for fid, d in out[k] if fid == status.frame_id]  # noqa: E731
-    assert set(answer(c_out)) == {"REJECTED_UNSUPPORTED"} and answer(model_out)[0] == "ACCEPTED"
+    assert set(answer(c_out)) == {"REJECTED_UNSUPPORTED"}
     assert {r.state for r in c_records[321:]} == {1} and {r.tau for r in c_records[321:]} == {0.0}
-    assert 2 in {r.state for r in model_records[321:]}  # the model took it and armed (its tare then meets the recorded arm still swinging)
+    # the model takes it as an experiment and arms for it: the recorded arm still swings, so its tare refuses
+    assert set(answer(model_out)) == {"REJECTED_NOT_READY"} and "the hub moved" in said[321][1]
