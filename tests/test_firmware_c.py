@@ -413,6 +413,6 @@ def test_an_experiment_request_is_refused_by_name_in_c_and_run_by_the_model():
     status = Codec().spec("FwStatus")
     answer = lambda out: [str(status.message.decode(d)["ConfigResult"]) for k in range(321, 400) for fid, d in out[k] if fid == status.frame_id]  # noqa: E731
     assert set(answer(c_out)) == {"REJECTED_UNSUPPORTED"}
-    assert {r.state for r in c_records[321:]} == {1} and {r.tau for r in c_records[321:]} == {0.0}
+    assert {r.state for r in c_records[321:]} == {1} and {r.tau_nm for r in c_records[321:]} == {0.0}
     # the model takes it as an experiment and arms for it: the recorded arm still swings, so its tare refuses
     assert set(answer(model_out)) == {"REJECTED_NOT_READY"} and "the hub moved" in said[321][1]
