@@ -546,6 +546,50 @@ def cmd_identify(a) -> int:
     return 0
 
 
+def cmd_tune(a) -> int:
+    """`flexrig tune --rig RIG --out DIR [--dask ADDRESS]`: kp, kv, kf for the rig file's plant."""
+    import shlex
+
+    from .outputs import output_dir, writing
+    from .rigfile import load_rig
+    from .sweep import dask_client, run_cases
+    from .tune import Limits, check_on_firmware, fragment, tune, write_report
+
+    rig = load_rig(a.rig)
+    if rig.firmware.limits.torque_limit_nm is None:
+        raise UsageError(f"{rig.source}: tune needs torque_limit_nm in [firmware] (the peak torque is held against it)")
+    if not rig.firmware.gains.channels:
+        raise UsageError(f"{rig.source}: tune chooses each channel's kf: the rig file's [firmware] has no channels")
+    for name, v, lo, hi in (("--max-overshoot", a.max_overshoot, 0.0, 100.0), ("--torque-fraction", a.torque_fraction, 0.0, 1.0),
+                            ("--min-margin", a.min_margin, 0.0, 1.0), ("--spread", a.spread, 0.0, 0.5)):
+        if not (math.isfinite(v) and lo <= v <= hi and (v > 0 or name in ("--spread", "--max-overshoot"))):
+            raise UsageError(f"{name} must be in ({lo:g}, {hi:g}], got {v!r}" if name not in ("--spread", "--max-overshoot") else
+                             f"{name} must be in [{lo:g}, {hi:g}], got {v!r}")
+    lim = Limits(a.max_overshoot, a.torque_fraction, a.min_margin, a.spread)
+    out = output_dir(a.out, "--out")
+    client = dask_client(a.dask) if a.dask else None
+    try:
+        res = tune(rig, lim, lambda cases: run_cases(cases, lim.duration_s, rig.model.kind, rig.model.modes, a.workers, client=client))
+    finally:
+        if client is not None:
+            client.close()
+    res.firmware_margin, tr = check_on_firmware(rig, res.chosen)
+    res.responses = {f"chosen (kp {res.chosen.kp:.3g}, kv {res.chosen.kv:.3g}, kf {', '.join(f'{k:.3g}' for k in res.chosen.kf)})": tr,
+                     "rig file's gains": check_on_firmware(rig, res.own)[1]}
+    argv = "flexrig tune " + " ".join(shlex.quote(x) for x in (a.argv or []))
+    with writing(out, "the gains and the report"):
+        (out / "gains.toml").write_text(fragment(rig, res.chosen))
+        write_report(out, rig, res, lim, argv)
+    ch, own = res.chosen, res.own
+    summ = {"kp": round(ch.kp, 5), "kv": round(ch.kv, 5), "kf": [round(k, 4) for k in ch.kf], "feasible": ch.feasible,
+            "tip_settle_s": round(ch.objective, 4), "rig_file_tip_settle_s": round(own.objective, 4),
+            "improvement_pct": round((own.objective - ch.objective) / own.objective * 100, 2) if math.isfinite(own.objective) else None,
+            "plants": len(res.plants), "cases": res.cases, "sweep_s": round(res.sweep_s, 3), "firmware_dt_margin": round(res.firmware_margin, 4),
+            "fragment": str(out / "gains.toml"), "report": str(out / "report.md")}
+    print(json.dumps(summ) if a.json else "\n".join(f"{k:22s} {v}" for k, v in summ.items()))
+    return 0 if ch.feasible else 1
+
+
 def cmd_firmware_c(a) -> int:
     """Build the C firmware for the host and the Cortex-M4F, run the target on a recorded vector
     under QEMU and report its size, stack and instructions per tick."""
@@ -681,6 +725,19 @@ def build_parser() -> Parser:
     idp.add_argument("--json", action="store_true")
     idp.set_defaults(func=cmd_identify)
 
+    tp = sub.add_parser("tune", help="kp, kv and each channel's kf for the rig file's plant (compiled sweep kernel, --dask for a cluster)")
+    tp.add_argument("--rig", help="rig file (default: the paper's plant and gains)")
+    tp.add_argument("--out", default="tune-out", help="output folder (default ./tune-out)")
+    tp.add_argument("--max-overshoot", type=number, default=5.0, metavar="PCT", help="tip overshoot limit in %% (default 5)")
+    tp.add_argument("--torque-fraction", type=number, default=0.95, metavar="F", help="peak torque at most F x torque_limit_nm (default 0.95)")
+    tp.add_argument("--min-margin", type=number, default=0.5, metavar="M", help="sampled-data margin at the loop rate (default 0.5)")
+    tp.add_argument("--spread", type=number, default=0.0, metavar="REL",
+                    help="relative +- for plant values the rig file states no uncertainty for ([identification]; default 0)")
+    tp.add_argument("--workers", type=count(1, 256), default=2, help="local processes (default 2)")
+    tp.add_argument("--dask", metavar="ADDRESS", help="run the candidates on this Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    tp.add_argument("--json", action="store_true")
+    tp.set_defaults(func=cmd_tune)
+
     fc = sub.add_parser("firmware-c", help="build the C firmware (host and Cortex-M4F), run the target under QEMU: size, stack, instructions per tick")
     fc.add_argument("--seconds", type=positive_float, default=2.0, help="simulated seconds of the recorded kf500 vector (default 2)")
     fc.add_argument("--json", action="store_true")
@@ -759,6 +816,7 @@ def main(argv: list[str] | None = None) -> int:
         # python-can reports optional-backend import problems as warnings; our own error line says it.
         logging.getLogger("can").setLevel(logging.ERROR)
         a = build_parser().parse_args(argv)
+        a.argv = list(argv if argv is not None else sys.argv[1:])[1:]
         prog = f"flexrig {a.command}"
         return a.func(a)
     except KeyboardInterrupt as e:
