@@ -28,7 +28,7 @@ from .simrun import Lockstep, SendOnlyPort, make_firmware, make_rig, rig_node
 DEFAULTS: dict[str, dict[str, float]] = {
     "step": dict(amplitude=0.2, torque_envelope_nm=5.0, angle_envelope_rad=0.5, duration_s=4.0, f_low_hz=0.0, f_high_hz=0.0),
     "chirp": dict(amplitude=0.6, torque_envelope_nm=5.0, angle_envelope_rad=0.5, duration_s=10.0, f_low_hz=0.5, f_high_hz=45.0),
-    "release": dict(amplitude=1.0, torque_envelope_nm=2.0, angle_envelope_rad=0.5, duration_s=6.0, f_low_hz=0.0, f_high_hz=40.0),
+    "release": dict(amplitude=2.0, torque_envelope_nm=2.5, angle_envelope_rad=0.5, duration_s=6.0, f_low_hz=0.0, f_high_hz=20.0),
 }
 GAP_S = 0.5  # IDLE between experiments (the arm at rest again before the next tare)
 KEYS = {"amplitude": "amplitude", "torque": "torque_envelope_nm", "angle": "angle_envelope_rad", "duration": "duration_s",

@@ -228,6 +228,7 @@ def write_report(out, rig, res: TuneResult, lim: Limits, argv: str) -> None:
                label=f"rig file's: kp {own.kp:.3g}, kv {own.kv:.3g}, kf {', '.join(f'{k:.3g}' for k in own.kf)}")
     ax.axvline(lim.max_overshoot_pct, color="k", ls=":", lw=0.8)
     ax.set_xscale("symlog", linthresh=0.1)
+    ax.set_xlim(left=0.0)
     ax.set_yscale("log")
     ax.set_xlabel("tip overshoot (%)")
     ax.set_ylabel("tip settling time (s)")

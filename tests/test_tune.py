@@ -1,0 +1,79 @@
+"""`flexrig tune` (issue 18): on the paper's plant it finds gains at least as good as the paper's
+kf = 500 case by its own objective and says by how much; the gains it writes meet every limit when
+run again, independently, on the sweep kernel and across the uncertainty box of an identified rig."""
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import tomllib
+from dataclasses import replace
+
+import pytest
+
+from firmware_model import Channel
+from flexrig.cli import main
+from sim_plant.sweep import Case, run_batch
+
+
+def _tune(*args: str) -> dict:
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = main(["tune", *args, "--json"])
+    assert code == 0
+    return json.loads(buf.getvalue())
+
+
+@pytest.fixture(scope="module")
+def paper(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tune")
+    return out, _tune("--out", str(out))
+
+
+def test_on_the_paper_plant_it_is_at_least_as_good_as_kf500_and_says_by_how_much(paper):
+    out, summ = paper
+    kf500 = run_batch([Case()], 10.0)[0]  # the paper's kf = 500 case, as the sweep kernel runs it
+    assert summ["rig_file_tip_settle_s"] == pytest.approx(kf500["tip_settle_s"])
+    assert summ["tip_settle_s"] <= kf500["tip_settle_s"] and summ["improvement_pct"] >= 0
+    report = (out / "report.md").read_text()
+    assert f"{summ['improvement_pct']:.1f} % better than the rig file's" in report
+    assert (out / "tradeoff.png").stat().st_size > 5000 and (out / "response.png").stat().st_size > 5000
+
+
+def test_the_fragment_holds_gains_that_meet_every_limit_when_run_again(paper):
+    out, summ = paper
+    frag = tomllib.loads((out / "gains.toml").read_text())["firmware"]
+    kp, kv, kf = frag["kp_nm_per_rad"], frag["kv_nms_per_rad"], frag["channels"][0]["kf"]
+    m = run_batch([Case(kp=kp, kv=kv, channels=(Channel(kf=kf),))], 10.0)[0]
+    assert not m["faulted"] and m["tip_overshoot_pct"] <= 5.0 and m["peak_torque"] <= 0.95 * 10.0
+    assert m["tip_settle_s"] == pytest.approx(summ["tip_settle_s"], rel=1e-3, abs=2e-3)
+    assert 1 - 1e-3 * (kp + kf * m["peak_base_strain"] ** 2) / (2 * kv) >= 0.5 and summ["firmware_dt_margin"] >= 0.5
+
+
+def test_an_identified_rig_is_tuned_across_its_uncertainty(tmp_path):
+    from flexrig.rigfile import load_rig
+    from flexrig.tune import corners
+
+    rig_file = tmp_path / "identified.toml"
+    rig_file.write_text("[plant]\nlength_m = 0.8\nflexural_rigidity_nm2 = 2.6\nlinear_density_kg_per_m = 0.13\ntip_mass_kg = 0.08\n"
+                        "hub_inertia_kgm2 = 0.35\ndamping_ratio = 0.012\n\n[identification]\nflexural_rigidity_nm2_uncertainty = 0.2\n"
+                        "tip_mass_kg_uncertainty = 0.01\n")
+    summ = _tune("--rig", str(rig_file), "--out", str(tmp_path / "o"), "--max-overshoot", "3")
+    assert summ["plants"] == 5  # the nominal and the four corners of EI and the tip mass
+    rig = load_rig(rig_file)
+    frag = tomllib.loads((tmp_path / "o" / "gains.toml").read_text())["firmware"]
+    ch = (replace(Channel(), kf=frag["channels"][0]["kf"]),)
+    runs = run_batch([Case(params=p, kp=frag["kp_nm_per_rad"], kv=frag["kv_nms_per_rad"], channels=ch) for p in corners(rig, 0.0)], 10.0)
+    assert all(m["tip_overshoot_pct"] <= 3.0 and m["peak_torque"] <= 9.5 and not m["faulted"] for m in runs)
+    assert max(m["tip_settle_s"] for m in runs) == pytest.approx(summ["tip_settle_s"], rel=1e-3, abs=2e-3)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--torque-fraction", "1.5"], "--torque-fraction must be in"),
+    (["--spread", "-0.1"], "--spread must be in"),
+    (["--rig", "/nonexistent.toml"], "cannot read rig file"),
+])
+def test_bad_options_are_one_line_exit_2(args, needle, tmp_path, capsys):
+    assert main(["tune", *args, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err
