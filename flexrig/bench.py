@@ -427,6 +427,57 @@ def bench_sweep(cases: int, seconds: float) -> dict:
     return {"sweep_case_ticks_per_s": vec if vec is not None else scalar, "sweep_baseline_case_ticks_per_s": scalar, **out}
 
 
+def bench_identify(log_s: float) -> dict:
+    """`flexrig identify` on a log of about log_s seconds (10 or 30) of the three experiments (the rig's run
+    of them not timed), beside one plain simulation of the log's records through the plant (what
+    each of the fit's evaluations costs) and how many evaluations the fit took."""
+    from pathlib import Path
+
+    from firmware_model.experiment import ExperimentSpec
+
+    from .experiments import DEFAULTS, run_experiments
+    from .identify import _residuals, fitted_parameters, identify, records
+
+    rig = load_rig(None)
+    durations = {"step": 2.0, "chirp": 3.0, "release": 2.0} if log_s < 20 else {"step": 5.0, "chirp": 14.0, "release": 7.0}
+    specs = [ExperimentSpec(k, **{**d, "duration_s": durations[k]}) for k, d in DEFAULTS.items()]
+    with tempfile.TemporaryDirectory() as d:
+        log = Path(d) / "can.log"
+        run_experiments(rig, specs, log)
+        identify(log, rig)  # warm-up: numba's compile (or its cache), the imports
+        t0 = time.perf_counter()
+        idf = identify(log, rig)
+        wall = time.perf_counter() - t0
+    recs = idf.recs
+    params = fitted_parameters(rig)
+    x = np.log([p.get(idf.fit.rig) for p in params])
+    t0 = time.perf_counter()
+    _residuals(rig, params, x, recs, idf.fit.channels, {c: 1.0 for c in idf.fit.channels})
+    one = time.perf_counter() - t0
+    length = sum(len(r.u) for r in recs) / rig.run.rate_hz
+    return {"identify_s": wall, "identify_log_s": round(idf.log.series["TorqueCommand"].t[-1], 1), "identify_records_s": round(length, 2),
+            "identify_one_simulation_s": one, "identify_evaluations": int(idf.fit.nfev * (1 + len(params)))}
+
+
+def bench_tune() -> dict:
+    """`flexrig tune` on the paper's plant, beside a plain sweep of as many cases (one kf axis)."""
+    from .sweep import run_cases
+    from .tune import Limits, tune
+
+    rig = load_rig(None)
+    lim = Limits()
+    run_batch([Case()], 0.01)  # compile (or load from numba's cache)
+    t0 = time.perf_counter()
+    res = tune(rig, lim, lambda cases: run_cases(cases, lim.duration_s, "amm", 4, 1))
+    wall = time.perf_counter() - t0
+    batch = [Case(channels=(Channel("strain", 0.0, kf),)) for kf in np.linspace(0, 2000, res.cases)]
+    t0 = time.perf_counter()
+    run_batch(batch, lim.duration_s)
+    plain = time.perf_counter() - t0
+    return {"tune_s": wall, "tune_sweep_s": res.sweep_s, "tune_cases": res.cases, "tune_plain_sweep_s": plain,
+            "tune_improvement_pct": (res.own.objective - res.chosen.objective) / res.own.objective * 100}
+
+
 def bench_rss(seconds: float) -> dict:
     def peak(cmd):
         # a fresh parent per measurement: RUSAGE_CHILDREN is the largest child of that parent only
@@ -509,6 +560,8 @@ def run(quick: bool) -> dict:
     out["bus_load_pct"] = {str(b): round(bus_load(Codec(), b)["percent"], 2) for b in (125_000, 250_000, 500_000, 1_000_000)}
     out.update(bench_cia402(1.0 if q else 5.0))
     out.update(bench_sweep(200 if q else 1000, 1.0 if q else 10.0))
+    out.update(bench_identify(8.0 if q else 30.0))
+    out.update(bench_tune())
     out.update(bench_rss(10.0))
     out.update(bench_soak(*((15.0, 45.0) if q else (60.0, 600.0))))  # (the short run is past every buffer's filling: 10 s)
     return out
@@ -534,6 +587,11 @@ def format_table(r: dict) -> str:
         ("CiA 402 profile: lockstep over the bus", f"{r['lockstep_rtf_bus_cia402']:.1f}x real time",
          f"flexrig profile {r['lockstep_rtf_bus_flexrig_profile']:.1f}x (same runs, interleaved)"),
         ("sweep", f"{r['sweep_case_ticks_per_s']:.2e} case-ticks/s", f"firmware loop {r['sweep_baseline_case_ticks_per_s']:.2e}"),
+        ("identify", f"{r['identify_s']:.1f} s for a {r['identify_log_s']:g}-s log",
+         f"one simulation of its {r['identify_records_s']:g} s of records {r['identify_one_simulation_s'] * 1e3:.0f} ms, "
+         f"{r['identify_evaluations']} evaluations"),
+        ("tune (paper's plant)", f"{r['tune_s']:.1f} s, {r['tune_improvement_pct']:.1f} % faster settling than kf 500",
+         f"its sweep {r['tune_sweep_s']:.1f} s for {r['tune_cases']} cases; a plain sweep of as many {r['tune_plain_sweep_s']:.1f} s"),
         ("flexrig sim peak RSS", f"{r['sim_peak_rss_mb']:.0f} MB", f"imports alone {r['sim_baseline_rss_mb']:.0f} MB"),
         ("memory growth, MB per simulated hour", f"sim {r['soak_sim_mb_per_hour']:.1f}, rig {r['soak_rig_mb_per_hour']:.1f}, "
          f"firmware {r['soak_firmware_mb_per_hour']:.1f}",

@@ -31,6 +31,7 @@ DEFAULTS: dict[str, dict[str, float]] = {
     "release": dict(amplitude=2.0, torque_envelope_nm=2.5, angle_envelope_rad=0.5, duration_s=6.0, f_low_hz=0.0, f_high_hz=20.0),
 }
 GAP_S = 0.5  # IDLE between experiments (the arm at rest again before the next tare)
+REST_WAIT_S = 5.0  # after the gap, the operator waits at most this long for the hub to be still (half the tare's limit)
 KEYS = {"amplitude": "amplitude", "torque": "torque_envelope_nm", "angle": "angle_envelope_rad", "duration": "duration_s",
         "f_low": "f_low_hz", "f_high": "f_high_hz"}
 
@@ -90,14 +91,15 @@ def run_experiments(rig: Rig, specs: list[ExperimentSpec], log_path: Path | None
         period = lockstep.period
         fw.boot()
         # each experiment: the gap, the tare, its duration, the driver's ready time at most
-        budget = sum(gap_s + rig.firmware.zero_window_s + rig.firmware.driver_ready_timeout_s + s.duration_s for s in specs) + gap_s
+        budget = sum(gap_s + REST_WAIT_S + rig.firmware.zero_window_s + rig.firmware.driver_ready_timeout_s + s.duration_s for s in specs) + gap_s
         cap = int(round(budget * rate)) + 1
         queue = list(specs)
         next_at, current, was_live = gap_s, None, False
         t0 = time.perf_counter()
         for k in range(cap):
             now = k * period
-            if current is None and queue and fw.state is State.IDLE and now + 1e-12 >= next_at:
+            still = abs(node.plant.thetadot) < 0.5 * rig.firmware.zero_max_velocity_rad_s or now + 1e-12 >= next_at + REST_WAIT_S
+            if current is None and queue and fw.state is State.IDLE and now + 1e-12 >= next_at and still:
                 spec = queue.pop(0)
                 ports["operator"].send(EXPERIMENT_MESSAGE, experiment_values(codec_op, spec), now)
                 current = {"kind": spec.kind, "spec": {f: getattr(spec, f) for f in KEYS.values()}, "requested_s": round(now, 6)}
