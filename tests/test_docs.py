@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from firmware_model import Channel
-from flexrig.rigfile import CIA402_ONLY, FIRMWARE_KEYS, ODRIVE_ONLY, TOP, BusConfig, RunConfig, load_rig
+from flexrig.rigfile import CIA402_ONLY, FIRMWARE_KEYS, ODRIVE_ONLY, TOP, BusConfig, IdentificationInfo, RunConfig, load_rig
 from hal.drivers import Mounting
 from rig import AccelConfig, DriverConfig, GaugeConfig
 from sim_plant import BeamParams, ModelConfig
@@ -28,6 +28,7 @@ ACCEPTED = {
     "firmware": FIRMWARE_KEYS - {"channels"}, "firmware.channels": _names(Channel),
     "driver": _names(DriverConfig, ("odrive_config", "cia402_config")) | set(CIA402_ONLY),
     "mounting": _names(Mounting), "strain_gauges": _names(GaugeConfig), "accelerometer": _names(AccelConfig),
+    "identification": _names(IdentificationInfo),
 }
 
 
