@@ -7,7 +7,7 @@ experiments (firmware_model/experiment.py), fitted through the project's plant m
 2. Modal frequencies and damping from the release's free vibration: scipy.signal.welch's peaks
    start a least-squares fit (scipy.optimize.least_squares) of damped sinusoids to the strain
    record; their covariance from the Jacobian.
-3. The physical parameters (FITTED: EI, rho, tip mass, hub inertia, modal damping, each strain
+3. The physical parameters (fitted_parameters: EI, rho, tip mass, hub inertia, modal damping, each strain
    gauge's distance from the neutral axis, its gain) start from the rig file's, are moved to
    match the measured frequencies, then fitted to the recorded hub angle, velocity, strain and
    tip acceleration of every experiment: the recorded torque drives the project's own PlantModel
@@ -16,7 +16,8 @@ experiments (firmware_model/experiment.py), fitted through the project's plant m
    s^2 (J^T J)^-1 with s^2 the weighted residual variance.  The stated uncertainty is three
    standard deviations.
 
-Extending the fit (issue 21's hub friction, Coulomb and viscous): append entries to FITTED whose
+Extending the fit (issue 21's hub friction, Coulomb and viscous): append entries to
+fitted_parameters() whose
 `put` writes the new rig-file keys, and let `simulate` step the hub's nonlinear model; the
 covariance and the report take any number of entries."""
 from __future__ import annotations
@@ -391,12 +392,15 @@ def _residuals(rig, params, logv, recs, channels, weights, keep=None):
         A *= w[None, :, None]
         b = (meas - Y) * w[None, :]
         ok = ~np.isnan(b)
-        Aw, bw = A[ok], b[ok]
+        if ok.all():  # (the usual case: no frame missing) views, no copies
+            Aw, bw = A.reshape(-1, A.shape[2]), b.ravel()
+        else:
+            Aw, bw = A[ok], b[ok]
         # the normal equations with the columns scaled to unit norm (the lstsq SVD of a 10^5-row
         # matrix was 90 % of the fit's time; scaled, the normal matrix is well conditioned here)
-        scale = np.sqrt(np.einsum("ij,ij->j", Aw, Aw)).clip(1e-300)
-        An = Aw / scale
-        coef = np.linalg.solve(An.T @ An, An.T @ bw) / scale
+        G = Aw.T @ Aw
+        scale = np.sqrt(np.diag(G)).clip(1e-300)
+        coef = np.linalg.solve(G / np.outer(scale, scale), (Aw.T @ bw) / scale) / scale
         out.append(bw - Aw @ coef)
         if keep is not None:
             lin = np.einsum("kjc,c->kj", A, coef) / w[None, :]
