@@ -4,6 +4,7 @@ fault or an E-stop puts it in) with the torque off; the request over the bus (Ex
 E2E-protected) and the virtual rig's runs of them."""
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -170,3 +171,40 @@ def test_bad_experiment_options_are_one_line_exit_2(argv, needle, capsys, tmp_pa
     assert main(argv + ["--out", str(tmp_path)] if argv[0] == "sim" else argv) == 2
     err = capsys.readouterr().err
     assert needle in err and len(err.strip().splitlines()) == 1
+
+
+def test_flexrig_sim_experiment_writes_the_log_and_the_summary(tmp_path, capsys):
+    assert main(["sim", "--experiment", "step:duration=0.3", "--out", str(tmp_path), "--json"]) == 0
+    summ = json.loads(capsys.readouterr().out)
+    assert [(e["kind"], e["outcome"]) for e in summ["experiments"]] == [("step", "completed")]
+    assert json.loads((tmp_path / "summary.json").read_text()) == summ and (tmp_path / "can.log").stat().st_size > 10_000
+
+
+def test_ctl_experiment_is_answered_by_a_firmware_on_the_bus():
+    """The operator's side against a firmware ticking on a python-can virtual bus (the safety
+    boundary's bench, in a thread): the request goes once, the firmware arms for it."""
+    import threading
+    import time
+
+    import can
+
+    from flexrig.ctl import Operator, status_fields
+    from tests.test_safety_boundary import Bench
+
+    bench = Bench()
+    stop = threading.Event()
+
+    def loop():
+        while not stop.is_set():
+            bench.tick()
+            time.sleep(0.0005)
+
+    th = threading.Thread(target=loop, daemon=True)
+    th.start()
+    try:
+        with can.Bus(interface="virtual", channel=bench.channel) as bus, Operator(bus) as op:
+            st = status_fields(op.codec, op.experiment(ExperimentSpec("step", 0.1, 5.0, 0.5, 0.5), 5.0))
+    finally:
+        stop.set()
+        th.join(10)
+    assert st["ConfigResult"] == "ACCEPTED" and st["FwState"] in ("ARMED", "RUNNING")

@@ -24,6 +24,7 @@ class Bench:
 
     def __init__(self, rig=RIG):
         channel = f"safety-{time.monotonic_ns()}"
+        self.channel = channel
         self.buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
         codec = Codec()
         self.port = Port(self.buses[0], codec, codec.messages_for("FIRMWARE"))
