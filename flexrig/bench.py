@@ -436,7 +436,7 @@ def bench_identify(log_s: float) -> dict:
     from firmware_model.experiment import ExperimentSpec
 
     from .experiments import DEFAULTS, run_experiments
-    from .identify import _residuals, fitted_parameters, identify, records
+    from .identify import _residuals, fitted_parameters, identify, simulate
 
     rig = load_rig(None)
     durations = {"step": 2.0, "chirp": 3.0, "release": 2.0} if log_s < 20 else {"step": 5.0, "chirp": 14.0, "release": 7.0}
@@ -444,7 +444,7 @@ def bench_identify(log_s: float) -> dict:
     with tempfile.TemporaryDirectory() as d:
         log = Path(d) / "can.log"
         run_experiments(rig, specs, log)
-        identify(log, rig)  # warm-up: numba's compile (or its cache), the imports
+        simulate(rig, np.zeros(10), ["theta"])  # warm-up: numba's compile of the simulation (or its cache)
         t0 = time.perf_counter()
         idf = identify(log, rig)
         wall = time.perf_counter() - t0

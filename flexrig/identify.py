@@ -180,7 +180,7 @@ class Modes:
     fit: np.ndarray
 
 
-def free_decay(rec: Record, rate: float, max_modes: int) -> tuple[np.ndarray, np.ndarray]:
+def free_decay(rec: Record, rate: float) -> tuple[np.ndarray, np.ndarray]:
     """The release's free vibration: the strain at the first gauge after the doublet."""
     k = rec.start + int(math.ceil(rate / rec.spec.f_high_hz)) + 2
     y = rec.y["strain0"][k:rec.stop]
@@ -217,7 +217,6 @@ def modal_fit(t: np.ndarray, y: np.ndarray, rate: float, max_modes: int, path: P
     q0 = [y.mean()]
     for i, a in zip(strong, amp0):
         q0 += [f[i], 0.01, a, 0.0]
-    # refine each frequency from the spectrum's resolution: a coarse scan of the phase-free fit
     res = least_squares(lambda q: model(q) - y, q0, x_scale="jac", method="lm", max_nfev=4000)
     J = res.jac
     dof = max(1, len(y) - len(q0))
@@ -490,7 +489,7 @@ def identify(log_path: Path, rig) -> Identified:
     recs = records(log, rate, strain_signals)
     check_excitation(recs, log_path)
     rel = next(r for r in recs if r.kind == "release")
-    t, y = free_decay(rel, rate, rig.model.modes)
+    t, y = free_decay(rel, rate)
     modes = modal_fit(t, y, rate, rig.model.modes, log_path)
     channels = ["theta", "thetadot", "accel"] + [f"strain{i}" for i in range(len(rig.strain_gauges))]
     fit = physical_fit(rig, recs, modes, channels, noise_levels(recs, channels, codec))
