@@ -539,7 +539,10 @@ def cmd_identify(a) -> int:
         (out / "identified.toml").write_text(identified_toml(idf, rig, log))
         write_report(out, idf, rig, log, wall)
     fit = idf.fit
-    summ = {"experiments": [r.kind for r in idf.recs], "modes_hz": [round(float(f), 5) for f in idf.modes.f_hz],
+    if not fit.explains:
+        print(f"flexrig identify: warning: the fit leaves residuals {math.sqrt(fit.chi2):.2g} times the sensors' noise: the model does not "
+              "explain the log and the uncertainties are not to be trusted (report.md)", file=sys.stderr)
+    summ = {"experiments": [r.kind for r in idf.recs], "modes_hz": [round(float(f), 5) for f in idf.modes.f_hz], "chi2": round(fit.chi2, 3),
             **{p.key: {"value": float(f"{v:.6g}"), "uncertainty": float(f"{3 * s:.3g}")} for p, v, s in zip(fit.params, fit.values, fit.std)},
             "wall_s": round(wall, 3), "rig_file": str(out / "identified.toml"), "report": str(out / "report.md")}
     print(json.dumps(summ) if a.json else "\n".join(f"{k:38s} {v}" for k, v in summ.items()))

@@ -32,6 +32,7 @@ import numpy as np
 from .errors import UsageError
 
 K_SIGMA = 3.0  # the stated uncertainty: this many standard deviations
+CHI2_MAX = 4.0  # beyond this weighted residual variance the model does not explain the records (a wrong minimum, a missing effect)
 PRE_S = 0.1  # a record starts this long before its experiment's first torque (the arm at rest, tared)
 POST_S = 0.3  # and ends this long after its last
 REQUIRED = {"release": "the free vibration the modal frequencies and damping come from",
@@ -370,6 +371,12 @@ class Fit:
     nfev: int = 0
     cost: float = 0.0
     channels: list[str] = field(default_factory=list)
+    chi2: float = math.nan  # the weighted residual variance (1: residuals at the noise level)
+
+    @property
+    def explains(self) -> bool:
+        """The residuals are near the noise (chi2 < CHI2_MAX): the covariance means something."""
+        return self.chi2 < CHI2_MAX
 
 
 def _residuals(rig, params, logv, recs, channels, weights, keep=None):
@@ -420,17 +427,49 @@ def noise_levels(recs: list[Record], channels: list[str], codec) -> dict[str, fl
     return out
 
 
+def frequency_start(rig, params: list[Fitted], x0: np.ndarray, modes: Modes) -> np.ndarray:
+    """The start moved so that the model's free modes are the measured ones: EI alone for one
+    measured mode (f ~ sqrt(EI)), EI and the tip mass for two or more (least squares on the
+    frequencies), the other values the rig file's."""
+    from scipy.optimize import least_squares
+
+    from .simrun import make_model
+
+    x = x0.copy()
+    f_meas = modes.f_hz
+    f_model = make_model(rig).hub_beam_frequencies()[0] / (2 * np.pi)
+    x[0] += 2 * np.log(f_meas[0] / f_model)
+    if len(f_meas) < 2:
+        return x
+    free = [0, 2]  # EI, the tip mass
+
+    def res(v):
+        y = x.copy()
+        y[free] = v
+        r = rig
+        for p, val in zip(params, np.exp(y)):
+            r = p.put(r, float(val))
+        f = make_model(r).hub_beam_frequencies()[: len(f_meas)] / (2 * np.pi)
+        return np.log(f / f_meas)
+
+    try:
+        sol = least_squares(res, x[free], method="lm", max_nfev=200)
+        x[free] = sol.x
+    except Exception:  # (a trial plant the model cannot discretise: keep the one-mode start)
+        pass
+    return x
+
+
 def physical_fit(rig, recs: list[Record], modes: Modes | None, channels: list[str], noise: dict[str, float]) -> Fit:
     from scipy.optimize import least_squares
 
     params = fitted_parameters(rig)
-    x0 = np.log([max(p.get(rig), 1e-6) for p in params])
-    if modes is not None:  # start where the model's first frequency is the measured one (f ~ sqrt(EI))
-        from .simrun import make_model
-
-        f_model = make_model(rig).hub_beam_frequencies()[0] / (2 * np.pi)
-        x0[0] += 2 * np.log(modes.f_hz[0] / f_model)
-        if rig.plant.damping_ratio <= 0 and len(modes.zeta):
+    p0 = rig.plant
+    floor = {"plant.tip_mass_kg": 0.1 * p0.linear_density_kg_per_m * p0.length_m, "plant.damping_ratio": 1e-3}  # a start for a value given as 0
+    x0 = np.log([p.get(rig) if p.get(rig) > 0 else floor.get(p.key, 1e-6) for p in params])
+    if modes is not None:
+        x0 = frequency_start(rig, params, x0, modes)
+        if p0.damping_ratio <= 0 and len(modes.zeta):
             x0[4] = np.log(max(float(modes.zeta[0]), 1e-4))
     weights = {c: 1.0 / noise[c] for c in channels}
     for rec in recs:
@@ -440,7 +479,7 @@ def physical_fit(rig, recs: list[Record], modes: Modes | None, channels: list[st
     sigma = {}
     J = res.jac
     dof = max(1, len(res.fun) - len(params))
-    s2 = 2 * res.cost / dof
+    s2 = 2 * res.cost / dof  # the weighted residual variance: about 1 when the model explains the records to their noise
     cov = np.linalg.pinv(J.T @ J) * s2
     std_log = np.sqrt(np.clip(np.diag(cov), 0, None))
     vals = np.exp(res.x)
@@ -454,7 +493,7 @@ def physical_fit(rig, recs: list[Record], modes: Modes | None, channels: list[st
         e = np.concatenate([r.y[c] - s[c] for r, s in zip(recs, keep)])
         sigma[c] = float(np.sqrt(np.nanmean(e**2)))
     # the delta method: d value = value d log(value)
-    return Fit(fitted, params, vals, vals * std_log, corr, sigma, keep, res.nfev, float(res.cost), channels)
+    return Fit(fitted, params, vals, vals * std_log, corr, sigma, keep, res.nfev, float(res.cost), channels, float(s2))
 
 
 def model_modes(rig) -> tuple[np.ndarray, np.ndarray]:
@@ -656,7 +695,10 @@ def write_report(out: Path, idf: Identified, rig, log_path: Path, wall_s: float)
               "| parameter | start (rig file) | identified | uncertainty |", "|---|---|---|---|"]
     for p, v, s in zip(fit.params, fit.values, fit.std):
         lines.append(f"| `{p.key}` | {p.get(rig):.6g} | {v:.6g} | +- {K_SIGMA * s:.3g} {p.unit} ({100 * K_SIGMA * s / v:.2g} %) |")
-    lines += ["", "## Residuals", "", "| channel | RMS residual |", "|---|---|"]
+    lines += ["", "## Residuals", "", f"Weighted residual variance {fit.chi2:.3g} (1: the residuals are the sensors' noise). "
+              + ("" if fit.explains else f"**Above {CHI2_MAX:g}: the fitted model does not explain the records; the uncertainties above "
+                 "are not to be trusted** (a start far from the plant, or an effect the model lacks: start from better values).") ,
+              "", "| channel | RMS residual |", "|---|---|"]
     lines += [f"| {c} | {s:.4g} {units.get(c, 'ustrain')} |" for c, s in fit.sigma.items()]
     big = [(fit.params[i].key, fit.params[j].key, fit.corr[i, j]) for i in range(len(fit.params)) for j in range(i) if abs(fit.corr[i, j]) > 0.9]
     if big:

@@ -148,3 +148,15 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys, content, name, needle):
     assert main(["identify", str(p), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err, err
+
+
+def test_a_start_far_off_still_finds_the_plant(lab, tmp_path, capsys):
+    """EI twice the truth and no tip mass at all: the measured modes move the start (EI and the
+    tip mass to the frequencies) before the fit over the records."""
+    d, truth = lab
+    (tmp_path / "far.toml").write_text(START.replace("length_m = 0.8", "length_m = 0.8\nflexural_rigidity_nm2 = 5.0\ntip_mass_kg = 0.0"))
+    assert main(["identify", str(d / "can.log"), "--rig", str(tmp_path / "far.toml"), "--out", str(tmp_path / "o"), "--json"]) == 0
+    summ = json.loads(capsys.readouterr().out)
+    assert summ["chi2"] < 4
+    for p in fitted_parameters(truth):
+        assert abs(summ[p.key]["value"] - p.get(truth)) <= summ[p.key]["uncertainty"], p.key
