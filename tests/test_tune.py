@@ -77,3 +77,11 @@ def test_bad_options_are_one_line_exit_2(args, needle, tmp_path, capsys):
     assert main(["tune", *args, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err
+
+
+def test_on_a_local_dask_cluster_it_chooses_the_same_gains(paper, tmp_path):
+    distributed = pytest.importorskip("distributed")  # (in the test extras: installed wherever the suite runs)
+    out, local = paper
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None) as cluster:
+        remote = _tune("--out", str(tmp_path), "--dask", cluster.scheduler_address)
+    assert (remote["kp"], remote["kv"], remote["kf"], remote["tip_settle_s"]) == (local["kp"], local["kv"], local["kf"], local["tip_settle_s"])
