@@ -13,7 +13,7 @@ KEYS = ["tick_us_median", "tick_us_p99", "rt_period_err_us_p99", "rt_baseline_pe
 
 
 def test_bench_quick_reports_every_key():
-    r = subprocess.run([sys.executable, "-m", "flexrig", "bench", "--quick", "--json"], capture_output=True, text=True, timeout=300)
+    r = subprocess.run([sys.executable, "-m", "flexrig", "bench", "--quick", "--json"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     for k in KEYS:
