@@ -88,8 +88,10 @@ def test_channel_fade_and_recovery_byte_identical():
 
 # ---- fuzzed frame streams ---------------------------------------------------------------------
 def _sealed_random(rng: random.Random, codec: Codec) -> tuple:
-    """A frame of a random DBC message with random signal bytes and a correct CRC."""
-    spec = rng.choice(list(codec.by_id.values()))
+    """A frame of a random DBC message with random signal bytes and a correct CRC (an
+    ExperimentRequest excepted: the C firmware refuses every experiment where the model may run a
+    forged one; test_an_experiment_request_is_refused_by_name_in_c_and_run_by_the_model covers it)."""
+    spec = rng.choice([s for s in codec.by_id.values() if s.name != "ExperimentRequest"])
     data = bytearray(rng.getrandbits(8) for _ in range(spec.length))
     if spec.e2e:
         data[0] = profile2_crc(data, spec.data_id)
@@ -393,9 +395,10 @@ def test_engine_c_without_a_compiler_is_one_line_exit_2(tmp_path):
 
 
 def test_an_experiment_request_is_refused_by_name_in_c_and_run_by_the_model():
-    """Issue 18's experiments run in the Python model only: the C firmware answers an
+    """Issue 18's experiments run in the Python model only: in IDLE the C firmware answers an
     ExperimentRequest REJECTED_UNSUPPORTED (its own ConfigResult, by name) and stays IDLE with the
-    torque off, where the model accepts and arms.  Up to the request both send the same bytes."""
+    torque off, where the model takes it and arms; outside IDLE both answer REJECTED_STATE, byte
+    for byte (the bytes are the same up to the request in IDLE)."""
     from hal.firmware_io import EXPERIMENT_MESSAGE, experiment_values
     from firmware_model.experiment import ExperimentSpec
 
@@ -403,8 +406,9 @@ def test_an_experiment_request_is_refused_by_name_in_c_and_run_by_the_model():
     vec = dataclasses.replace(vec, ticks=[dataclasses.replace(tk, rx=list(tk.rx)) for tk in vec.ticks])
     op = Codec()
     op.set_counter("OperatorCommand", 1)  # the run's ARM at t = 0 was counter 0
-    vec.ticks[300].rx.append(operator_frames(op, "OperatorCommand", {"Request": 2, "Setpoint": 0.0}))  # disarm: IDLE
     spec = ExperimentSpec("step", 0.1, 5.0, 0.5, 1.0)
+    vec.ticks[200].rx.append(operator_frames(op, EXPERIMENT_MESSAGE, experiment_values(op, spec)))  # while RUNNING: REJECTED_STATE in both
+    vec.ticks[300].rx.append(operator_frames(op, "OperatorCommand", {"Request": 2, "Setpoint": 0.0}))  # disarm: IDLE
     vec.ticks[320].rx.append(operator_frames(op, EXPERIMENT_MESSAGE, experiment_values(op, spec)))
     said: list = []
     model_out, model_records = replay_model(vec, said)
@@ -413,6 +417,8 @@ def test_an_experiment_request_is_refused_by_name_in_c_and_run_by_the_model():
     status = Codec().spec("FwStatus")
     answer = lambda out: [str(status.message.decode(d)["ConfigResult"]) for k in range(321, 400) for fid, d in out[k] if fid == status.frame_id]  # noqa: E731
     assert set(answer(c_out)) == {"REJECTED_UNSUPPORTED"}
+    running = [str(status.message.decode(d)["ConfigResult"]) for k in range(201, 290) for fid, d in c_out[k] if fid == status.frame_id]
+    assert set(running) == {"REJECTED_STATE"}  # (and the model's bytes the same: the prefix above)
     assert {r.state for r in c_records[321:]} == {1} and {r.tau_nm for r in c_records[321:]} == {0.0}
     # the model takes it as an experiment and arms for it: the recorded arm still swings, so its tare refuses
     assert set(answer(model_out)) == {"REJECTED_NOT_READY"} and "the hub moved" in said[321][1]

@@ -225,6 +225,9 @@ uint8_t fw_req_invalid(fw_t *fw)
 
 uint8_t fw_req_unsupported(fw_t *fw)
 {
+    if (fw->state != FWG_STATE_IDLE) {
+        return answer(fw, FWG_RESULT_REJECTED_STATE); /* the model's first rule: experiments in IDLE only */
+    }
     return answer(fw, FWG_RESULT_REJECTED_UNSUPPORTED);
 }
 
