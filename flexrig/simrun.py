@@ -257,10 +257,23 @@ def regulation_ticks(fw: Firmware, loop: Loop) -> int:
 
 
 def peak_rss_mb() -> float:
-    """This process's peak resident memory so far (the soak benchmark reads it from the summaries)."""
-    import resource
+    """This process's peak resident memory so far (the soak benchmark reads it from the summaries).
 
-    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)
+    On Linux the high-water mark of this process's own address space (VmHWM): getrusage's
+    ru_maxrss keeps the parent's at fork + exec, so a child of a large process would report its
+    parent's size.  Elsewhere ru_maxrss (KiB on Linux and the BSDs, bytes on macOS)."""
+    try:
+        with open("/proc/self/status", "rb") as f:
+            for line in f:
+                if line.startswith(b"VmHWM:"):
+                    return round(int(line.split()[1]) / 1024.0, 1)
+    except OSError:
+        pass
+    import resource
+    import sys
+
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return round(rss / (1024.0 * 1024.0 if sys.platform == "darwin" else 1024.0), 1)
 
 
 def frame_counts(ports: dict) -> dict:

@@ -29,3 +29,14 @@ def test_bench_quick_reports_every_key():
             assert k in out, k
         assert out["tick_c_state"] == "RUNNING" and out["tick_c_faults"] == "0"
         assert "target_unavailable" in out or out["target_instructions_per_tick_median"] > 0
+
+
+def test_a_child_of_a_large_process_reports_its_own_peak_memory_not_its_parents():
+    # the soak's figures are the processes' own peaks: getrusage's ru_maxrss would report the
+    # parent's size for a child started by a large parent (the bench is one)
+    parent = ("import subprocess, sys; big = bytearray(400 << 20); big[::4096] = b'x' * len(big[::4096]); "
+              "print(subprocess.run([sys.executable, '-c', 'from flexrig.simrun import peak_rss_mb; print(peak_rss_mb())'], "
+              "capture_output=True, text=True, check=True).stdout)")
+    r = subprocess.run([sys.executable, "-c", parent], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert 1.0 < float(r.stdout) < 200.0  # the child imports numpy and scipy only (about 60 MB), the parent holds 400 MB
