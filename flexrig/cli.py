@@ -577,6 +577,8 @@ def cmd_tune(a) -> int:
         if client is not None:
             client.close()
     res.firmware_margin, tr = check_on_firmware(rig, res.chosen)
+    if res.chosen.feasible and not res.firmware_margin >= lim.min_margin:  # (the screen bounds base-strain channels only)
+        res.chosen.feasible, res.chosen.why = False, f"the firmware's DtMargin {res.firmware_margin:.3f} is below --min-margin"
     res.responses = {f"chosen (kp {res.chosen.kp:.3g}, kv {res.chosen.kv:.3g}, kf {', '.join(f'{k:.3g}' for k in res.chosen.kf)})": tr,
                      "rig file's gains": check_on_firmware(rig, res.own)[1]}
     argv = "flexrig tune " + " ".join(shlex.quote(x) for x in (a.argv or []))

@@ -23,7 +23,6 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from firmware_model import Channel
 
 UNCERTAIN = ("flexural_rigidity_nm2", "linear_density_kg_per_m", "tip_mass_kg", "hub_inertia_kgm2", "damping_ratio")
 

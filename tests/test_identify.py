@@ -5,7 +5,6 @@ file written loads; a log without the experiments it needs and bad input are one
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 
