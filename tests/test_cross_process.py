@@ -50,7 +50,9 @@ def flexrig(*args, **kw):
     return subprocess.Popen([sys.executable, "-m", "flexrig", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
-def ctl(bus, *args, timeout=3.0):
+def ctl(bus, *args, timeout=20.0):
+    # (ctl returns on the answer: the long timeout costs nothing unless three busy processes on two
+    # cores delay the answer, which is load, not what these tests are about)
     return subprocess.run([sys.executable, "-m", "flexrig", "ctl", *args, "--json", "--timeout", str(timeout), *bus],
                           capture_output=True, text=True, timeout=60)
 

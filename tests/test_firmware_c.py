@@ -339,7 +339,7 @@ def test_sim_engine_c_gives_the_model_run_bytes_and_all(tmp_path):
     py, c = (json.loads((outs[e] / "summary.json").read_text()) for e in ("auto", "c"))
     assert c["engine"] == "c" and py["engine"] == "python" and c["final_state"] == "RUNNING"
     assert c["faults"]["detected"] and c["frames_received"] > 5000
-    drop = {"engine", "wall_s", "out_dir"}
+    drop = {"engine", "wall_s", "out_dir", "peak_rss_mb"}  # (the process's peak so far: both runs are in this one)
     assert {k: v for k, v in py.items() if k not in drop} == {k: v for k, v in c.items() if k not in drop}
     assert (outs["auto"] / "can.log").read_bytes() == (outs["c"] / "can.log").read_bytes()
     rows = [[r[:-3] for r in csv.reader(open(outs[e] / "telemetry.csv"))] for e in ("auto", "c")]
