@@ -257,7 +257,7 @@ def direct_summary(a, rig) -> dict:
         summ.update(ticks=ticks, rate_hz=rig.run.rate_hz, overruns=0, regulation_start_s=rig.firmware.zero_ticks / rig.run.rate_hz,
                     final_state="RUNNING", engine="compiled")
     else:
-        run = run_direct(model, rig.firmware, rig.run.duration_s, history=False)
+        run = run_direct(model, rig.firmware, rig.run.duration_s, history=False, hub=rig.hub)
         summ = run.metrics
         summ.update(ticks=run.observer.metrics.samples - 1 if run.observer.metrics else 0, rate_hz=rig.run.rate_hz,
                     overruns=run.loop.stats.overruns, regulation_start_s=run.firmware.running_since, final_state=run.firmware.state.name,
@@ -277,6 +277,10 @@ def direct_engine(choice: str, rig) -> str:
     if choice == "firmware" or rig.firmware.limits.torque_limit_nm is None:
         return "firmware"  # (with no torque limit the firmware refuses to arm: the firmware object says so)
     has_numba = importlib.util.find_spec("numba") is not None
+    if not rig.hub.ideal:  # the compiled loop models the paper's ideal hub; the firmware object steps the real one
+        if choice == "compiled":
+            raise UsageError("--engine compiled models the ideal hub; this rig's [hub] has effects on (use --engine firmware or auto)")
+        return "firmware"
     if choice == "compiled":
         if not has_numba:
             raise UsageError("--engine compiled needs numba, which did not import here (pip install numba)")

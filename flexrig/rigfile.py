@@ -16,6 +16,7 @@ from hal.drivers.odrive_config import ODriveConfig, ODriveConfigError
 from hal.samples import ChannelSource
 from rig import AccelConfig, DriverConfig, GaugeConfig
 from sim_plant import BeamParams, ModelConfig, ParameterError
+from sim_plant.hub import HubConfig
 from sim_plant.params import check_count, check_positive
 
 MAX_RIG_FILE_BYTES = 1 << 20  # a rig file is a few kB; this bounds what a wrong path (/dev/zero) can cost
@@ -74,6 +75,7 @@ class Rig:
     strain_gauges: tuple[GaugeConfig, ...] = (GaugeConfig(),)
     accelerometer: AccelConfig = AccelConfig()
     bus: BusConfig = BusConfig()
+    hub: HubConfig = HubConfig()  # the hub motor's friction, current loop, cogging, backlash (sim): all off, the paper's ideal hub
     source: str = "<defaults>"
 
     def __post_init__(self) -> None:
@@ -236,7 +238,7 @@ def _driver(data, where: str, base: Path = Path(".")) -> DriverConfig:
     return driver
 
 
-TOP = {"plant", "model", "run", "firmware", "driver", "mounting", "strain_gauges", "accelerometer", "bus"}
+TOP = {"plant", "model", "run", "firmware", "driver", "mounting", "strain_gauges", "accelerometer", "bus", "hub"}
 
 
 def load_rig(path: str | Path | None, driver: dict | None = None, deploy: bool = False) -> Rig:
@@ -312,6 +314,7 @@ def rig_from_dict(data: dict, source: str = "<dict>", deploy: bool = False) -> R
         strain_gauges=Rig.strain_gauges if gauges is None else _table_array(GaugeConfig, gauges, f"{source} [[strain_gauges]]"),
         accelerometer=_table(AccelConfig, data.get("accelerometer", {}), f"{source} [accelerometer]"),
         bus=_table(BusConfig, data.get("bus", {}), f"{source} [bus]"),
+        hub=_table(HubConfig, data.get("hub", {}), f"{source} [hub]"),
         source=source,
     )
     return validate(rig)
@@ -338,8 +341,17 @@ def validate(rig: Rig) -> Rig:
         raise RigFileError(f"{s} [firmware]: the CAN rig carries at most {len(gains)} channel gains "
                            f"({', '.join('.'.join(g) for g in gains)}), {len(rig.firmware.gains.channels)} channels given")
     rig.channel_sources()  # the wiring must exist
+    check_hub(rig)
     check_run_length(rig)
     return rig
+
+
+def check_hub(rig: Rig) -> None:
+    """The hub's gear is the mounting's when a vendor drive turns the motor through it."""
+    h = rig.hub
+    if not h.ideal and rig.profile.motor_side and h.gear_ratio != rig.mounting.gear_ratio:
+        raise RigFileError(f"{rig.source} [hub].gear_ratio = {h.gear_ratio:g} differs from [mounting].gear_ratio = "
+                           f"{rig.mounting.gear_ratio:g}: one gear turns the motor")
 
 
 def check_run_length(rig: Rig) -> Rig:

@@ -35,7 +35,7 @@ def make_model(rig: Rig):
 def make_rig(port: Port, rig: Rig, injections: tuple = (), pace_s: float | None = None, faults_from_enable: bool = False) -> RigNode:
     return RigNode(port, make_model(rig), 1.0 / rig.run.rate_hz, rig.driver, rig.strain_gauges, rig.accelerometer,
                    injections=injections, mounting=rig.mounting, bus_bitrate=rig.bus.bitrate, pace_s=pace_s,
-                   faults_from_enable=faults_from_enable)
+                   faults_from_enable=faults_from_enable, hub=rig.hub)
 
 
 def rig_node(rig: Rig) -> str:

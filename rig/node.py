@@ -19,7 +19,7 @@ from hal.bus import Port, Schedule
 from hal.drivers import Mounting
 from sim_plant.model import PlantModel
 from sim_plant.observers import Observer
-from sim_plant.zoh import ZohPlant
+from sim_plant.hub import HubConfig, make_plant
 
 from .accelerometer import AccelConfig, TipAccelerometer
 from .drivers import DriverConfig, make_driver
@@ -38,14 +38,15 @@ class RigNode:
     def __init__(self, port: Port, model: PlantModel, dt: float, driver: DriverConfig = DriverConfig(),
                  gauges: tuple[GaugeConfig, ...] = (GaugeConfig(),), accel: AccelConfig = AccelConfig(), seed: int = 0,
                  injections: tuple[Injection, ...] = (), mounting: Mounting = Mounting(), bus_bitrate: int = 1_000_000,
-                 pace_s: float | None = None, faults_from_enable: bool = False):
+                 pace_s: float | None = None, faults_from_enable: bool = False, hub: HubConfig = HubConfig()):
         """pace_s: lockstep across processes, read() waits up to this long (wall clock) for the
         firmware's torque command before the plant steps.  faults_from_enable: injected faults
         are timed from the drive's first enabling (a rig process, which cannot see when the
-        firmware starts regulating); else the caller starts them (start_faults)."""
+        firmware starts regulating); else the caller starts them (start_faults).  hub: the hub
+        motor's drive train (sim_plant.hub): every drive's torque goes through it."""
         self.port = port
         self.model = model
-        self.plant = ZohPlant(model)
+        self.plant = make_plant(model, hub)
         self.dt = dt
         self.driver_cfg = driver
         self.driver = make_driver(driver, mounting, port.codec, bus_bitrate)

@@ -16,6 +16,7 @@ from firmware_model import Command, Firmware, FirmwareConfig, Inputs, Loop, Simu
 from .model import OutputMap, PlantModel
 from .observers import History, Observer, RegulationObserver
 from .trajectory import Trajectory
+from .hub import HubConfig, make_plant
 from .zoh import ZohPlant
 
 SensorModel = Callable[[float, float, tuple[float, ...]], tuple[float, float, tuple[float, ...]]]
@@ -108,16 +109,18 @@ def channel_outputs(model: PlantModel, config: FirmwareConfig) -> list[OutputMap
 
 def run_direct(model: PlantModel, config: FirmwareConfig, duration_s: float, sensor: SensorModel | None = None,
                x0: np.ndarray | None = None, progress: Callable[[int], None] | None = None,
-               actuator: ActuatorModel | None = None, plant: ZohPlant | None = None, history: bool = True) -> DirectRun:
+               actuator: ActuatorModel | None = None, plant: ZohPlant | None = None, history: bool = True,
+               hub: HubConfig | None = None) -> DirectRun:
     """Boot, arm and run the firmware against the ZOH plant: its zeroing window (zero_window_s,
     the plant at rest unless x0 says otherwise), then duration_s of regulation.  The metrics are
     online; with history (studies, tests) the trajectory and `records` keep every tick of the
-    regulation, from its first (t = 0 of the trajectory)."""
+    regulation, from its first (t = 0 of the trajectory).  hub: the hub motor's drive train
+    (sim_plant.hub), stepped as the rig on the bus steps it."""
     fw = Firmware(config)
     fw.record = history
     fw.boot()
     fw.arm()
-    rig = DirectRig(plant or ZohPlant(model, x0), channel_outputs(model, config), sensor, actuator)
+    rig = DirectRig(plant or make_plant(model, hub or HubConfig(), x0), channel_outputs(model, config), sensor, actuator)
     loop = Loop(fw, rig, SimulatedClock(), config.rate_hz, keep=None if history else 10_000)
     g = fw.gains
     observer = RegulationObserver(model, g.kp_nm_per_rad, g.kf, started=lambda: fw.running_since, setpoint=lambda: fw.theta_f,

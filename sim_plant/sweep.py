@@ -17,6 +17,7 @@ from firmware_model import Channel, FirmwareConfig, Gains, Limits
 
 from .metrics import KEYS
 from .model import build_model
+from .hub import HubConfig
 from .params import BeamParams, check_count, check_positive
 
 
@@ -31,6 +32,7 @@ class Case:
     noise: float = 0.0  # Gaussian noise on every f sample, in f's unit
     torque_limit: float = 10.0
     seed: int = 0
+    hub: HubConfig = HubConfig()  # the hub motor's effects: any on, the case runs on the firmware object
 
     def __post_init__(self) -> None:
         # the firmware's own rules for the gains, rate, setpoint and torque limit it would run with
@@ -77,7 +79,9 @@ def run_batch(cases: Sequence[Case], duration_s: float, model: str = "amm", mode
 
     if kernel == "jit" and sweep_jit.numba is None:
         raise RuntimeError("kernel='jit' needs numba (pip install numba)")
-    if kernel == "firmware" or sweep_jit.numba is None:
+    if kernel == "jit" and not all(c.hub.ideal for c in cases):
+        raise RuntimeError("kernel='jit' models the ideal hub; cases with [hub] effects run on kernel='firmware' (or 'auto')")
+    if kernel == "firmware" or sweep_jit.numba is None or not all(c.hub.ideal for c in cases):
         return _run_firmware(list(cases), duration_s, model, modes, elements, progress)
     return _run_jit(list(cases), duration_s, model, modes, elements, progress)
 
@@ -133,7 +137,7 @@ def _run_firmware(cases, duration_s, model, modes, elements, progress):
         if c.noise > 0:
             def sensor(theta, thetadot, f, rng=rng, sigma=c.noise):
                 return theta, thetadot, tuple(v + sigma * rng.standard_normal() for v in f)
-        run = run_direct(build_model(c.params, model, modes, elements), case_config(c), duration_s, sensor=sensor)
+        run = run_direct(build_model(c.params, model, modes, elements), case_config(c), duration_s, sensor=sensor, hub=c.hub)
         out.append({**metrics(run.trajectory), "faulted": run.firmware.state.name != "RUNNING"})
         if progress:
             progress((i + 1) / len(cases))
