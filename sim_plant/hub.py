@@ -13,7 +13,7 @@ so the paper's figures are unchanged).  With any effect on, HubPlant steps the p
   the system z' = F z is linear, so a step inside a mode is one matrix product with expm(F dt).
 * Switching events are located: at the step's end every guard of the mode (relative angle inside
   the play, velocity keeping its sign, holding torque within the static friction) is evaluated;
-  a guard that changed sign is found by brentq on expm(F s) z and the step is split there.  So
+  a guard that changed sign is located by bisection on expm(F s) z and the step is split there.  So
   the contact and the stick phase switch at the right instant and a stuck hub has velocity 0.0
   exactly (its coordinate is constrained, the friction is the constraint's torque): no chattering.
 * What replaces exactness: the Coulomb/Stribeck magnitude and the cogging torque are held from the
@@ -32,7 +32,6 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 import scipy.linalg
-from scipy.optimize import brentq
 
 from .model import PlantModel
 from .params import ParameterError, check_positive
@@ -45,6 +44,7 @@ FREE, STICK = 2, 0  # friction modes besides slip +1 / -1
 # A guard switches its mode when it passes its boundary by this much (a hysteresis far below any
 # physical scale, far above round-off): an event's new mode never switches back on round-off.
 TOL_RAD, TOL_RAD_S, TOL_NM = 1e-12, 1e-12, 1e-11
+TAYLOR = 6  # the order of the polynomial an event is located on, inside a bracket with ||F h|| <= 0.01
 
 
 def _bounded(name: str, value, unit: str, hi: float, allow_zero: bool = True) -> None:
@@ -440,8 +440,12 @@ class HubPlant:
             if not len(g1) or g1.min() >= 0.0:
                 self._advance(z1, left)
                 return
-            s, row = min((self._locate(G[r], tol[r], left), r) for r in np.flatnonzero(g1 < 0.0))
-            self._advance(self._expm(self.mode, s) @ z if s > 0 else z.copy(), s)
+            got = self._locate(G, tol, left)
+            if got is None:  # (passed by the cached exponential, not by the squared ones: round-off at the very end)
+                self._advance(z1, left)
+                return
+            s, z_event, row = got
+            self._advance(z_event, s)
             left -= s
             self._enter(targets[row])
             if left <= 0.0:
@@ -450,16 +454,47 @@ class HubPlant:
         self._set_held()
         self._advance(self._expm(self.mode, left) @ z, left)
 
-    def _locate(self, g: np.ndarray, tol: float, s_max: float) -> float:
-        """When the guard g z(s) first reaches -tol (just past its boundary, so the mode entered
-        there does not switch straight back on round-off: a hysteresis of tol)."""
-        z, mode = self.z.copy(), self.mode
-        fun = lambda s: float(g @ (self._expm(mode, s) @ z)) + tol  # noqa: E731
-        if fun(0.0) <= 0.0:
-            return 0.0
-        if fun(s_max) >= 0.0:  # (the cached and the fresh exponential differ in the last bits)
-            return s_max
-        return brentq(fun, 0.0, s_max, xtol=1e-12 * max(s_max, 1e-300), rtol=4 * np.finfo(float).eps)
+    def _locate(self, G: np.ndarray, tol: np.ndarray, s_max: float):
+        """The first instant in (0, s_max] a guard passes -tol: (s, the state there, the guard's
+        row), or None when none is passed after all.  Bisection over binary fractions of s_max,
+        the exponentials by squaring expm(F h) (matrix products, no expm per trial; h small
+        enough, ||F h|| <= 0.01, and not so small that I + F h loses F h's digits), then within
+        the last bracket of length h the root of the guard's Taylor polynomial (order 6: error
+        below 1e-17 relative)."""
+        F = self._mode(self.mode)[0]
+        levels = max(1, math.ceil(math.log2(max(np.abs(F).sum(axis=0).max() * s_max / 1e-2, 2.0))))
+        h = s_max / 2.0 ** levels
+        E = scipy.linalg.expm(F * h)
+        powers = [E]
+        for _ in range(levels - 1):
+            E = E @ E
+            powers.append(E)  # powers[j] = expm(F h 2^j)
+        z, s = self.z.copy(), 0.0
+        for j in range(levels - 1, -1, -1):
+            zt = powers[j] @ z
+            if (G @ zt + tol).min() >= 0.0:
+                z, s = zt, s + h * 2.0 ** j
+        T = [z]
+        for i in range(1, TAYLOR + 1):
+            T.append(F @ T[-1] / i)
+        T = np.array(T)  # z(s + r) = sum_i r^i T[i] for r in [0, h]
+        GT = T @ G.T  # (order, guards)
+        def worst(r):  # noqa: E306
+            return float((r ** np.arange(TAYLOR + 1) @ GT + tol).min())
+        span = min(h, s_max - s)
+        if worst(span) >= 0.0:
+            if s + span < s_max:
+                span = h  # (round-off between the squared and the polynomial: fail at the bracket's end)
+            else:
+                return None
+        lo, hi = 0.0, span
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if worst(mid) >= 0.0 else (lo, mid)
+        r = lo
+        zr = r ** np.arange(TAYLOR + 1) @ T
+        past = hi ** np.arange(TAYLOR + 1) @ GT + tol
+        return s + r, zr, int(np.argmin(past))
 
     def _advance(self, z1: np.ndarray, s: float) -> None:
         if self.ledger and s > 0:

@@ -13,6 +13,7 @@ from flexrig.rigfile import CIA402_ONLY, FIRMWARE_KEYS, ODRIVE_ONLY, TOP, BusCon
 from hal.drivers import Mounting
 from rig import AccelConfig, DriverConfig, GaugeConfig
 from sim_plant import BeamParams, ModelConfig
+from sim_plant.hub import HubConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = sorted((ROOT / "examples").glob("*.toml"))
@@ -28,6 +29,7 @@ ACCEPTED = {
     "firmware": FIRMWARE_KEYS - {"channels"}, "firmware.channels": _names(Channel),
     "driver": _names(DriverConfig, ("odrive_config", "cia402_config")) | set(CIA402_ONLY),
     "mounting": _names(Mounting), "strain_gauges": _names(GaugeConfig), "accelerometer": _names(AccelConfig),
+    "hub": _names(HubConfig),
 }
 
 

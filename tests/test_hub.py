@@ -1,0 +1,297 @@
+"""The hub motor as a real one (issue 21, sim_plant/hub.py): the ideal hub stays the exact plant,
+each effect does what its physics says (the stick phase holds the hub at exactly zero velocity,
+breakaway at the static torque, the current loop's lag, the play), energy only leaves through
+friction and the mesh, the rig and --direct step the same plant, and the stepping's accuracy
+against solve_ivp with event detection."""
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from flexrig.cli import main
+from flexrig.rigfile import load_rig
+from flexrig.simrun import make_model, run_embedded
+from sim_plant import BeamParams, ParameterError, build_model
+from sim_plant.direct import run_direct
+from sim_plant.hub import HubConfig, HubPlant, make_plant
+from sim_plant.sweep import Case, case_config, run_batch
+from sim_plant.zoh import ZohPlant
+
+from .hub_reference import reference_run
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = build_model(BeamParams(), "amm", 4)
+REAL = load_rig(ROOT / "examples" / "real-hub.toml").hub
+DT = 1e-3
+
+
+def deflected(m, seed=0, hub_velocity=0.0):
+    rng = np.random.default_rng(seed)
+    x0 = np.zeros(2 * m.n_dof)
+    x0[1:m.n_dof] = 0.01 * rng.normal(size=m.n_dof - 1) / (1.0 + np.diag(m.K)[1:] / 100.0)
+    x0[m.n_dof] = hub_velocity
+    return x0
+
+
+# ---- the ideal hub --------------------------------------------------------------------------------
+def test_the_ideal_hub_is_the_plain_exact_plant_and_the_main_example_is_ideal():
+    assert type(make_plant(MODEL, HubConfig())) is ZohPlant
+    assert load_rig(ROOT / "examples" / "rig.toml").hub.ideal
+    assert not REAL.ideal and all(not REAL.only(e).ideal for e in ("friction", "current_loop", "cogging", "backlash"))
+
+
+def test_hubplant_with_no_effect_steps_as_the_exact_zoh():
+    """The augmented, moded stepping reduces to the exact ZOH: no approximation in the linear part."""
+    x0 = deflected(MODEL, 1, 0.2)
+    a, b = ZohPlant(MODEL, x0), HubPlant(MODEL, HubConfig(), x0)
+    rng = np.random.default_rng(2)
+    for _ in range(300):
+        tau = float(rng.uniform(-2, 2))
+        a.step(tau, DT)
+        b.step(tau, DT)
+    assert np.allclose(a.x, b.x, rtol=0, atol=1e-12)
+    assert b.events == 0
+
+
+def test_viscous_friction_is_linear_and_exact():
+    h = HubConfig(viscous_friction_nms_per_rad=0.3)
+    D = MODEL.D.copy()
+    D[0, 0] += 0.3
+    damped = replace(MODEL, D=D)
+    x0 = deflected(MODEL, 3, 0.4)
+    a, b = ZohPlant(damped, x0), make_plant(MODEL, h, x0)
+    for k in range(200):
+        a.step(math.sin(0.05 * k), DT)
+        b.step(math.sin(0.05 * k), DT)
+    assert np.allclose(a.x, b.x, rtol=0, atol=1e-12)
+
+
+# ---- friction: stick, breakaway, stop -------------------------------------------------------------
+def test_a_stuck_hub_has_exactly_zero_velocity_while_the_beam_rings():
+    p = make_plant(MODEL, HubConfig(coulomb_friction_nm=0.5, static_friction_nm=2.0), deflected(MODEL, 4))
+    th0 = p.theta
+    ring = []
+    for _ in range(500):
+        p.step(0.3, DT)
+        assert p.thetadot == 0.0 and p.theta == th0
+        ring.append(p.x[1])
+    assert np.ptp(ring) > 1e-4  # the clamped beam vibrates meanwhile
+    assert p.mode[1] == 0
+
+
+def test_breakaway_happens_when_the_torque_passes_the_static_friction():
+    Fs = 0.8
+    p = make_plant(MODEL, HubConfig(coulomb_friction_nm=0.5, static_friction_nm=Fs))
+    moved_at = None
+    for k in range(2000):
+        tau = 1e-3 * k  # a slow ramp: 1 N m/s
+        p.step(tau, DT)
+        if p.thetadot != 0.0:
+            moved_at = tau
+            break
+    assert moved_at is not None and Fs < moved_at <= Fs + 1e-3  # in the first tick whose torque exceeds it
+
+
+def test_a_coasting_hub_stops_once_and_stays_stopped_without_chattering():
+    p = make_plant(MODEL, HubConfig(coulomb_friction_nm=0.3), deflected(MODEL, 5, 0.5))
+    v = []
+    for _ in range(8000):
+        p.step(0.0, DT)
+        v.append(p.thetadot)
+    v = np.array(v)
+    stopped = np.flatnonzero(v == 0.0)
+    assert len(stopped) and np.all(v[stopped[0]:] == 0.0)  # once stuck, exactly stuck (the beam's pull is below 0.3 N m)
+    assert np.all(v[:stopped[0]] > 0)  # no reversal on the way: friction never pushes
+
+
+def test_steady_state_error_of_pd_is_within_coulomb_over_kp():
+    hub = HubConfig(coulomb_friction_nm=0.4, static_friction_nm=0.5)
+    rig = load_rig(None)
+    run = run_direct(MODEL, rig.firmware, 6.0, hub=hub)
+    err = abs(run.trajectory.theta[-1] - rig.firmware.theta_f_rad)
+    kp = rig.firmware.gains.kp_nm_per_rad
+    assert err <= hub.static_nm / kp + 1e-9
+    assert err > 1e-4  # friction does leave an error (the ideal hub's is ~5e-5 rad)
+
+
+# ---- the drive's current loop ---------------------------------------------------------------------
+def test_the_current_loop_is_a_first_order_lag_exactly():
+    bw = 50.0
+    p = make_plant(MODEL, HubConfig(current_loop_bandwidth_hz=bw))
+    w = 2 * math.pi * bw
+    for k in range(1, 40):
+        p.step(1.0, DT)
+        assert p.motor_torque == pytest.approx(1.0 - math.exp(-w * k * DT), abs=1e-12)
+
+
+def test_torque_quantum_and_slew_limit():
+    p = make_plant(MODEL, HubConfig(torque_quantum_nm=0.01, torque_slew_nm_per_s=100.0))
+    assert p.command(0.01449, DT) == pytest.approx(0.01)
+    p.step(5.0, DT)
+    assert p.motor_torque == pytest.approx(0.1)  # 100 N m/s for 1 ms
+    for _ in range(100):
+        p.step(0.123456, DT)
+    assert p.motor_torque == pytest.approx(0.12)
+
+
+# ---- cogging, backlash ----------------------------------------------------------------------------
+def test_cogging_torque_is_the_harmonic_series_in_the_motor_angle():
+    h = HubConfig(gear_ratio=5.0, motor_inertia_kgm2=1e-4, cogging_amplitudes_nm=[0.02, 0.01], cogging_harmonics=[6, 12])
+    x0 = np.zeros(2 * MODEL.n_dof)
+    x0[0] = 0.123
+    p = make_plant(MODEL, h, x0)
+    p.step(0.0, DT)  # (the held value is the one at the step's start)
+    want = 5.0 * (0.02 * math.sin(6 * 5.0 * 0.123) + 0.01 * math.sin(12 * 5.0 * 0.123))
+    assert p.z[p.i_cg] == pytest.approx(want, rel=1e-12)
+
+
+def test_inside_the_play_the_hub_does_not_feel_the_motor():
+    h = replace(REAL.only("backlash"), contact_damping_nms_per_rad=0.0)
+    p = make_plant(MODEL, h)
+    hub_moved = motor_moved = False
+    for _ in range(400):
+        p.step(0.05, DT)
+        d = p.z[p.n] - p.z[0]
+        if abs(d) < h.backlash_rad / 2 - 1e-9:
+            assert np.all(p.x == 0.0)  # the hub and beam untouched until the gap closes
+        hub_moved |= bool(p.x[0] != 0.0)
+        motor_moved |= bool(p.z[p.n] != 0.0)
+    assert motor_moved and hub_moved and p.mode[0] == 1
+    assert p.theta == p.z[p.n]  # the encoder on the motor side
+
+
+# ---- energy ---------------------------------------------------------------------------------------
+hubs = st.builds(
+    HubConfig,
+    coulomb_friction_nm=st.floats(0.0, 0.5), static_friction_nm=st.just(0.0) | st.floats(0.5, 1.0),
+    stribeck_velocity_rad_s=st.floats(0.005, 0.1), viscous_friction_nms_per_rad=st.floats(0.0, 0.1),
+    current_loop_bandwidth_hz=st.floats(20.0, 2000.0), torque_quantum_nm=st.floats(0.0, 0.01), torque_slew_nm_per_s=st.floats(50.0, 5000.0),
+    gear_ratio=st.floats(1.0, 30.0), motor_inertia_kgm2=st.floats(1e-5, 1e-3),
+    cogging_amplitudes_nm=st.lists(st.floats(0.0, 0.02), min_size=1, max_size=2).map(tuple),
+    cogging_harmonics=st.just((12, 24)),
+    backlash_rad=st.floats(1e-4, 0.01), contact_stiffness_nm_per_rad=st.floats(1e2, 1e5), contact_damping_nms_per_rad=st.floats(0.0, 5.0),
+    encoder_side=st.sampled_from(["hub", "motor"]),
+).map(lambda h: replace(h, cogging_harmonics=h.cogging_harmonics[:len(h.cogging_amplitudes_nm)]))
+
+
+@given(hub=hubs, seed=st.integers(0, 2**16), v0=st.floats(-1.0, 1.0))
+def test_energy_only_leaves_through_friction_and_the_mesh(hub, seed, v0):
+    """E[k+1] - E[k] <= the drive's and the held cogging torque's work over the tick (Van Loan,
+    exact): dry friction, viscous friction and the mesh's damper only remove energy."""
+    p = HubPlant(MODEL, hub, deflected(MODEL, seed, v0), ledger=True)
+    rng = np.random.default_rng(seed)
+    lost = 0.0
+    for k in range(300):
+        tau = float(rng.uniform(-1.5, 1.5)) if k % 20 == 0 else p.z[p.i_u]
+        e, w = p.energy(), p.work_in
+        p.step(tau, DT)
+        de, dw = p.energy() - e, p.work_in - w
+        assert de <= dw + 1e-12 * (1.0 + abs(e)), (k, de, dw, p.mode)
+        lost += dw - de
+    assert lost > 0.0 and p.capped == 0
+
+
+def test_with_no_dissipation_the_energy_balance_is_an_identity():
+    """Backlash with an undamped mesh, cogging, the current loop: nothing dissipates, so the
+    balance of the test above holds with equality (what the inequality is measured against)."""
+    h = replace(REAL, coulomb_friction_nm=0.0, static_friction_nm=0.0, viscous_friction_nms_per_rad=0.0, contact_damping_nms_per_rad=0.0)
+    p = HubPlant(MODEL, h, deflected(MODEL, 6, 0.3), ledger=True)
+    rng = np.random.default_rng(7)
+    e0 = p.energy()
+    for k in range(400):
+        p.step(float(rng.uniform(-1, 1)), DT)
+    assert p.events > 4  # the play was crossed
+    assert p.energy() - e0 == pytest.approx(p.work_in, abs=1e-9 * (e0 + abs(p.work_in)))
+
+
+# ---- one plant for the rig, --direct and the sweeps -----------------------------------------------
+def _replay(model, hub, tau, dt):
+    p = make_plant(model, hub)
+    X = [p.x]
+    for t in tau[:-1]:
+        p.step(float(t), dt)
+        X.append(p.x)
+    return np.array(X)
+
+
+@pytest.mark.parametrize("effect", ["friction", "current_loop", "cogging", "backlash", "all"])
+def test_the_rig_on_the_bus_and_direct_step_the_same_hub_plant(effect):
+    hub = REAL if effect == "all" else REAL.only(effect)
+    rig = replace(load_rig(ROOT / "examples" / "real-hub.toml"), hub=hub)
+    bus = run_embedded(rig, 1.0)
+    direct = run_direct(make_model(rig), rig.firmware, 1.0, hub=hub)
+    for run in (bus, direct):  # each run's states are the plant's response to the torques it applied
+        _, X, tau = run.history.arrays()
+        assert np.array_equal(X, _replay(make_model(rig), hub, tau, 1.0 / rig.run.rate_hz))
+    # and they regulate alike (the bus quantizes every signal)
+    assert abs(bus.trajectory.theta[-1] - direct.trajectory.theta[-1]) < 5e-3
+
+
+def test_sweep_cases_with_a_real_hub_run_as_run_direct():
+    c = Case(hub=REAL)
+    got = run_batch([c], 1.0, kernel="auto")[0]
+    want = run_direct(MODEL, case_config(c), 1.0, hub=REAL)
+    from sim_plant.trajectory import metrics
+
+    m = metrics(want.trajectory)
+    assert all(got[k] == m[k] for k in m)
+    with pytest.raises(RuntimeError, match="ideal hub"):
+        run_batch([c], 1.0, kernel="jit")
+
+
+# ---- accuracy against solve_ivp with event detection ----------------------------------------------
+def test_accuracy_against_solve_ivp_with_events_is_first_order_in_dt():
+    """The held friction and cogging torques are the one approximation: the error against an
+    event-located solve_ivp of the continuous effects shrinks with dt (docs/hub.md has the figure)."""
+    errs = []
+    for dt in (2e-3, 1e-3, 5e-4):
+        n = int(round(1.0 / dt))
+        tau = [1.2 * math.sin(2 * math.pi * 1.5 * k * dt) for k in range(n)]
+        p = make_plant(MODEL, REAL)
+        th = []
+        for t in tau:
+            p.step(t, dt)
+            th.append(p.x[0])
+        ref = reference_run(MODEL, REAL, tau, dt)
+        errs.append(np.max(np.abs(np.array(th) - ref[:, 0])))
+    assert errs[0] < 2e-3  # rad, with the real hub's every effect on at 500 Hz
+    assert errs[2] < 0.7 * errs[0]
+
+
+# ---- bad input ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("text,needle", [
+    ("[hub]\ncoulomb_friction_nm = -0.1\n", "coulomb_friction_nm must be >= 0 N m"),
+    ("[hub]\nstatic_friction_nm = nan\n", "static_friction_nm must be finite"),
+    ("[hub]\ncoulomb_friction_nm = 0.5\nstatic_friction_nm = 0.2\n", "must be >= coulomb_friction_nm"),
+    ("[hub]\ncurrent_loop_bandwidth_hz = 1e9\n", "current_loop_bandwidth_hz must be <= 1e+06 Hz"),
+    ("[hub]\nbacklash_rad = 0.01\n", "needs contact_stiffness_nm_per_rad > 0"),
+    ("[hub]\ncogging_amplitudes_nm = [0.01]\ncogging_harmonics = [1.5]\n", "cogging_harmonics[0] must be an integer"),
+    ("[hub]\ncogging_amplitudes_nm = [0.01]\n", "must be as long"),
+    ("[hub]\nencoder_side = \"middle\"\n", "encoder_side must be one of hub, motor"),
+    ("[hub]\nfriction = 1.0\n", "unknown key(s) friction"),
+])
+def test_bad_hub_keys_are_one_line_and_exit_2(text, needle, tmp_path, capsys):
+    rig = tmp_path / "rig.toml"
+    rig.write_text(text)
+    code = main(["sim", "--direct", "--rig", str(rig), "--duration", "0.01"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and needle in err[0] and "[hub]" in err[0], err
+
+
+def test_the_compiled_engine_refuses_a_real_hub(capsys):
+    code = main(["sim", "--direct", "--engine", "compiled", "--rig", str(ROOT / "examples" / "real-hub.toml"), "--duration", "0.01"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "ideal hub" in err[0]
+
+
+def test_hub_config_refuses_absurd_values():
+    with pytest.raises(ParameterError, match="gear_ratio"):
+        HubConfig(gear_ratio=0.0)
+    with pytest.raises(ParameterError, match="backlash_rad must be <= 0.5"):
+        HubConfig(backlash_rad=1.0, contact_stiffness_nm_per_rad=1.0, motor_inertia_kgm2=1e-4)
+    with pytest.raises(ParameterError, match="motor_inertia_kgm2 > 0"):
+        HubConfig(backlash_rad=0.01, contact_stiffness_nm_per_rad=1.0)
