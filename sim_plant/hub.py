@@ -40,6 +40,9 @@ from .zoh import ZohPlant
 ENCODER_SIDES = ("hub", "motor")
 MAX_HARMONICS = 16
 MAX_EVENTS = 12  # switching events located per tick; beyond, the tick ends in its last mode (counted in HubPlant.capped)
+# Guards are checked this often (radians of the mode's fastest oscillation): a guard that leaves and
+# returns within one sub-step is the one switching event the stepping cannot see.
+SUBSTEP_RAD = math.pi / 8
 FREE, STICK = 2, 0  # friction modes besides slip +1 / -1
 # A guard switches its mode when it passes its boundary by this much (a hysteresis far below any
 # physical scale, far above round-off): an event's new mode never switches back on round-off.
@@ -210,6 +213,9 @@ class HubPlant:
             self.x = x0
         self._modes: dict = {}
         self._E: dict = {}
+        self._W: dict = {}
+        self._dt_full = None
+        self._standard: set = set()  # (mode, substep length) of the cached exponentials
         self.ledger = ledger
         self.work_in = 0.0  # with ledger: the drive's and the held cogging torque's work so far (J)
         self.events = 0  # switching events located
@@ -356,14 +362,32 @@ class HubPlant:
 
     def _work(self, mode, s: float, z0: np.ndarray) -> float:
         """The integral of z' Q z over [0, s] from z0 (Van Loan: one matrix exponential)."""
+        W = self._W.get((mode, s))
+        if W is None:
+            W = self._van_loan(mode, s)
+            if (mode, s) in self._standard:
+                self._W[(mode, s)] = W
+        return float(z0 @ W @ z0)
+
+    def _van_loan(self, mode, s: float) -> np.ndarray:
+        """W with z0' W z0 = int_0^s z' Q z: Van Loan's block exponential over a short h (its
+        e^{-F' h} overflows on a stiff F over a whole tick), doubled up to s: W(2h) = W(h) +
+        E(h)' W(h) E(h)."""
         F, Q = self._mode(mode)[0], self._mode(mode)[4]
         nz = self.nz
+        m = max(0, math.ceil(math.log2(max(np.abs(F).sum(axis=0).max() * s, 1.0))))
+        h = s / 2.0 ** m
         big = np.zeros((2 * nz, 2 * nz))
         big[:nz, :nz] = -F.T
         big[:nz, nz:] = Q
         big[nz:, nz:] = F
-        C = scipy.linalg.expm(big * s)
-        return float(z0 @ (C[nz:, nz:].T @ C[:nz, nz:]) @ z0)
+        C = scipy.linalg.expm(big * h)
+        E = C[nz:, nz:]
+        W = E.T @ C[:nz, nz:]
+        for _ in range(m):
+            W = W + E.T @ W @ E
+            E = E @ E
+        return W
 
     def _set_held(self) -> None:
         """The torques held over the coming segment: cogging from the motor angle, friction by mode."""
@@ -420,39 +444,53 @@ class HubPlant:
 
     def step(self, tau: float, dt: float) -> None:
         z = self.z
+        self._dt_full = dt
         z[self.i_u] = self.command(tau, dt)
-        left = dt
-        for _ in range(MAX_EVENTS):
+        left, events = dt, 0
+        while left > 0.0:
             self._set_held()
             F, G, targets, _, _, tol = self._mode(self.mode)
             g0 = G @ z + tol
-            if len(g0) and g0.min() < 0.0:  # the new command (or a held torque) changes the mode now
+            if len(g0) and g0.min() < 0.0 and events < MAX_EVENTS:  # the new command (or a held torque) changes the mode now
                 self._enter(targets[int(np.argmin(g0))])
+                events += 1
                 continue
-            key = (self.mode, left)
-            E = self._E.get(key) if left == dt else None
-            if E is None:
-                E = self._expm(self.mode, left)
-                if left == dt:
-                    self._E[key] = E
+            h, E = self._substep(dt)
+            if left < h * (1 - 1e-12):
+                h, E = left, self._expm(self.mode, left)
             z1 = E @ z
             g1 = G @ z1 + tol
-            if not len(g1) or g1.min() >= 0.0:
-                self._advance(z1, left)
-                return
-            got = self._locate(G, tol, left)
+            if not len(g1) or g1.min() >= 0.0 or events >= MAX_EVENTS:
+                self.capped += events >= MAX_EVENTS and len(g1) and g1.min() < 0.0
+                self._advance(z1, h)
+                left -= h
+                continue
+            got = self._locate(G, tol, h)
             if got is None:  # (passed by the cached exponential, not by the squared ones: round-off at the very end)
-                self._advance(z1, left)
-                return
+                self._advance(z1, h)
+                left -= h
+                continue
             s, z_event, row = got
             self._advance(z_event, s)
             left -= s
             self._enter(targets[row])
-            if left <= 0.0:
-                return
-        self.capped += 1
-        self._set_held()
-        self._advance(self._expm(self.mode, left) @ z, left)
+            events += 1
+
+    def _substep(self, dt: float):
+        """(h, expm(F h)) of the mode: the tick in as many equal parts as a guard needs to be seen
+        between its boundary crossings (SUBSTEP_RAD of the mode's fastest oscillation each); one
+        part for a mode with no guard."""
+        key = (self.mode, dt)
+        got = self._E.get(key)
+        if got is None:
+            F, G = self._mode(self.mode)[:2]
+            m = 1
+            if len(G):
+                m = max(1, math.ceil(np.abs(np.linalg.eigvals(F).imag).max() * dt / SUBSTEP_RAD))
+            h = dt / m
+            got = self._E[key] = (h, self._expm(self.mode, h))
+            self._standard.add((self.mode, h))
+        return got
 
     def _locate(self, G: np.ndarray, tol: np.ndarray, s_max: float):
         """The first instant in (0, s_max] a guard passes -tol: (s, the state there, the guard's
