@@ -127,12 +127,31 @@ def cmd_paper(a) -> int:
     from .outputs import output_dir, writing
 
     out = output_dir(a.out, "--out")
+    if getattr(a, "hub", None):
+        return paper_hub(a, out)
     trs = run_all(a.workers)
     table = {name: metrics(tr) for name, tr in trs.items()}
     with writing(out, "the figures and metrics.json"):
         write_study(out, trs, table)
     print(format_table(table))
     print(f"wrote {a.out}/metrics.json and {a.out}/fig2.png .. fig8.png")
+    return 0
+
+
+def paper_hub(a, out) -> int:
+    """`flexrig paper --hub RIGFILE`: the five cases with the rig file's real hub, effect by effect."""
+    from sim_plant.hub_study import format_hub_table, run_hub_study
+
+    from .outputs import writing
+    from .rigfile import load_rig
+
+    hub = load_rig(a.hub).hub
+    if hub.ideal:
+        raise UsageError(f"--hub {a.hub}: its [hub] table turns no effect on (see examples/real-hub.toml)")
+    with writing(out, "hub-study.json and hub-study.png"):
+        table = run_hub_study(hub, out, a.workers)
+    print(format_hub_table(table))
+    print(f"wrote {a.out}/hub-study.json and {a.out}/hub-study.png")
     return 0
 
 
@@ -513,6 +532,7 @@ def build_parser() -> Parser:
 
     pa = sub.add_parser("paper", help="reproduce the paper's simulation study (Figs. 2-8)")
     pa.add_argument("--out", default="paper-out", help="output folder (default ./paper-out)")
+    pa.add_argument("--hub", metavar="RIGFILE", help="instead: the five cases on the rig file's real hub ([hub]), effect by effect")
     pa.add_argument("--workers", type=count(1, 64), default=2, help="processes (default 2)")
     pa.set_defaults(func=cmd_paper)
 

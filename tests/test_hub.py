@@ -188,7 +188,7 @@ def test_energy_only_leaves_through_friction_and_the_mesh(hub, seed, v0):
     exact): dry friction, viscous friction and the mesh's damper only remove energy."""
     p = HubPlant(MODEL, hub, deflected(MODEL, seed, v0), ledger=True)
     rng = np.random.default_rng(seed)
-    lost = 0.0
+    lost, moved = 0.0, False
     for k in range(200):
         tau = float(rng.uniform(-1.5, 1.5)) if k % 20 == 0 else p.z[p.i_u]
         e, w = p.energy(), p.work_in
@@ -196,7 +196,9 @@ def test_energy_only_leaves_through_friction_and_the_mesh(hub, seed, v0):
         de, dw = p.energy() - e, p.work_in - w
         assert de <= dw + 1e-12 * (1.0 + abs(e)), (k, de, dw, p.mode)
         lost += dw - de
-    assert lost > 0.0 and p.capped == 0
+        moved |= p.z[p.ne + p.body] != 0.0
+    assert p.capped == 0
+    assert lost > 0.0 if moved else lost > -1e-12  # (a drive too weak to break the friction: nothing moves, nothing lost)
 
 
 def test_with_no_dissipation_the_energy_balance_is_an_identity():
