@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from flexrig.cli import main
@@ -307,3 +307,22 @@ def test_hub_config_refuses_absurd_values():
         HubConfig(backlash_rad=1.0, contact_stiffness_nm_per_rad=1.0, motor_inertia_kgm2=1e-4)
     with pytest.raises(ParameterError, match="motor_inertia_kgm2 > 0"):
         HubConfig(backlash_rad=0.01, contact_stiffness_nm_per_rad=1.0)
+
+
+@settings(max_examples=6)
+@given(fc=st.floats(0.05, 0.6), fs_extra=st.floats(0.0, 0.3), visc=st.floats(0.0, 0.2), vs=st.floats(0.005, 0.1), kf=st.sampled_from([0.0, 200.0, 500.0]))
+def test_the_closed_loop_identity_becomes_an_inequality_with_friction(fc, fs_extra, visc, vs, kf):
+    """The firmware's exact per-tick identity (tests/invariants.py) on a hub with friction: the
+    drive's torque is the commanded one, so friction is the only difference, and it only removes:
+    V[k+1] - V[k] <= the identity's right side, strictly over the run."""
+    from firmware_model import Channel, FirmwareConfig, Gains, Limits
+
+    from .invariants import discrete_identity
+
+    hub = HubConfig(coulomb_friction_nm=fc, static_friction_nm=fc + fs_extra, stribeck_velocity_rad_s=vs, viscous_friction_nms_per_rad=visc)
+    cfg = FirmwareConfig(gains=Gains(14.58, 5.83, (Channel("strain", 0.0, kf),) if kf else ()), limits=Limits(torque_limit_nm=10.0),
+                         zero_window_s=0.0)
+    run = run_direct(MODEL, cfg, 2.0, hub=hub)
+    dV, rhs = discrete_identity(run)
+    assert np.all(dV <= rhs + 1e-10)
+    assert np.sum(rhs - dV) > 1e-3  # friction took real energy out
