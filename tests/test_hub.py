@@ -326,3 +326,24 @@ def test_the_closed_loop_identity_becomes_an_inequality_with_friction(fc, fs_ext
     dV, rhs = discrete_identity(run)
     assert np.all(dV <= rhs + 1e-10)
     assert np.sum(rhs - dV) > 1e-3  # friction took real energy out
+
+
+@pytest.mark.parametrize("example", ["odrive.toml", "cia402.toml"])
+def test_a_vendor_drive_turns_the_real_hub_through_its_own_gear(example):
+    """The simulated ODrive and CiA 402 drive apply their torque through the same hub model; the
+    hub's gear must be the mounting's (one gear turns the motor)."""
+    import tomllib
+
+    from flexrig.rigfile import RigFileError, rig_from_dict
+
+    data = tomllib.loads((ROOT / "examples" / example).read_text())
+    gear = data.get("mounting", {}).get("gear_ratio", 1.0)
+    hub = {"coulomb_friction_nm": 0.15, "static_friction_nm": 0.2, "current_loop_bandwidth_hz": 160.0, "gear_ratio": gear,
+           "motor_inertia_kgm2": 0.01 / gear ** 2, "backlash_rad": 0.004, "contact_stiffness_nm_per_rad": 1e4,
+           "contact_damping_nms_per_rad": 2.0, "encoder_side": "motor"}  # (real-hub.toml's at the hub)
+    with pytest.raises(RigFileError, match=r"\[hub\].gear_ratio = .* differs from \[mounting\].gear_ratio"):
+        rig_from_dict({**data, "hub": {**hub, "gear_ratio": gear + 1.0}}, str(ROOT / "examples" / example))
+    rig = rig_from_dict({**data, "hub": hub}, str(ROOT / "examples" / example))
+    run = run_embedded(rig, 1.5)
+    assert type(run.rig.plant) is HubPlant and run.firmware.state.name == "RUNNING"
+    assert abs(run.trajectory.theta[-1] - rig.firmware.theta_f_rad) < 0.2 / rig.firmware.gains.kp_nm_per_rad + 0.01
