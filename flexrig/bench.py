@@ -401,8 +401,15 @@ def bench_zoh(seconds: float) -> dict:
     ref, _ = replay(IvpPlant(model, method="DOP853", rtol=1e-12, atol=1e-14))
     zoh, t_zoh = replay(ZohPlant(model))
     rk, t_rk = replay(IvpPlant(model, method="RK45", rtol=1e-6, atol=1e-9))
+    from pathlib import Path
+
+    from sim_plant.hub import make_plant
+
+    real = load_rig(Path(__file__).resolve().parents[1] / "examples" / "real-hub.toml").hub
+    _, t_hub = replay(make_plant(model, real))  # every effect of the real hub on, the same torques
     return {"zoh_speedup_vs_rk45": t_rk / t_zoh, "zoh_max_err": float(np.max(np.abs(zoh - ref))),
-            "rk45_max_err": float(np.max(np.abs(rk - ref))), "zoh_s": t_zoh, "rk45_s": t_rk}
+            "rk45_max_err": float(np.max(np.abs(rk - ref))), "zoh_s": t_zoh, "rk45_s": t_rk,
+            "hub_step_us": t_hub / len(taus) * 1e6, "hub_baseline_zoh_step_us": t_zoh / len(taus) * 1e6}
 
 
 def bench_sweep(cases: int, seconds: float) -> dict:
@@ -529,6 +536,7 @@ def format_table(r: dict) -> str:
         ("lockstep direct", f"{r['lockstep_rtf_direct']:.0f}x real time ({r['lockstep_direct_engine']})",
          f"firmware object {r['lockstep_rtf_direct_firmware']:.1f}x"),
         ("plant stepping, ZOH vs RK45", f"{r['zoh_speedup_vs_rk45']:.0f}x faster, err {r['zoh_max_err']:.1e} rad", f"RK45 err {r['rk45_max_err']:.1e} rad"),
+        ("plant step, real hub (every effect)", f"{r['hub_step_us']:.1f} us", f"ideal hub's exact ZOH {r['hub_baseline_zoh_step_us']:.1f} us"),
         ("bus load at 1 Mbit/s", f"{r['bus_load_pct']['1000000']} %", "limit 50 %"),
         ("CiA 402 profile: bus load at 1 Mbit/s", f"{r['cia402_bus_load_pct']['1000000']} %", "SYNC + RPDO1 + TPDO1 + TPDO2 at 1 kHz, heartbeat; limit 50 %"),
         ("CiA 402 profile: lockstep over the bus", f"{r['lockstep_rtf_bus_cia402']:.1f}x real time",

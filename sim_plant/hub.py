@@ -447,7 +447,7 @@ class HubPlant:
         self._dt_full = dt
         z[self.i_u] = self.command(tau, dt)
         left, events = dt, 0
-        while left > 0.0:
+        while left > 1e-9 * dt:  # (what the sub-steps leave of the tick, to round-off)
             self._set_held()
             F, G, targets, _, _, tol = self._mode(self.mode)
             g0 = G @ z + tol
@@ -455,17 +455,18 @@ class HubPlant:
                 self._enter(targets[int(np.argmin(g0))])
                 events += 1
                 continue
-            h, E = self._substep(dt)
-            if left < h * (1 - 1e-12):
-                h, E = left, self._expm(self.mode, left)
-            z1 = E @ z
+            h, E, ladder = self._substep(dt)
+            if left < h * (1 - 1e-9):  # the rest of a sub-step after an event
+                z1, h = self._propagate(z, left, h, ladder), left
+            else:
+                z1 = E @ z
             g1 = G @ z1 + tol
             if not len(g1) or g1.min() >= 0.0 or events >= MAX_EVENTS:
                 self.capped += events >= MAX_EVENTS and len(g1) and g1.min() < 0.0
                 self._advance(z1, h)
                 left -= h
                 continue
-            got = self._locate(G, tol, h)
+            got = self._locate(G, tol, h, self._substep(dt))
             if got is None:  # (passed by the cached exponential, not by the squared ones: round-off at the very end)
                 self._advance(z1, h)
                 left -= h
@@ -477,9 +478,11 @@ class HubPlant:
             events += 1
 
     def _substep(self, dt: float):
-        """(h, expm(F h)) of the mode: the tick in as many equal parts as a guard needs to be seen
-        between its boundary crossings (SUBSTEP_RAD of the mode's fastest oscillation each); one
-        part for a mode with no guard."""
+        """(h, expm(F h), ladder) of the mode: the tick in as many equal parts h as a guard needs
+        to be seen between its boundary crossings (SUBSTEP_RAD of the mode's fastest oscillation
+        each; one part for a mode with no guard), and ladder[j] = expm(F h 2^-j), j = 1..L, by
+        squaring from ladder[L] with ||F h 2^-L|| <= 0.01 (small, and not so small that I + F h
+        2^-L loses its digits): any fraction of h is then matrix-vector products."""
         key = (self.mode, dt)
         got = self._E.get(key)
         if got is None:
@@ -488,51 +491,64 @@ class HubPlant:
             if len(G):
                 m = max(1, math.ceil(np.abs(np.linalg.eigvals(F).imag).max() * dt / SUBSTEP_RAD))
             h = dt / m
-            got = self._E[key] = (h, self._expm(self.mode, h))
+            L = max(1, math.ceil(math.log2(max(np.abs(F).sum(axis=0).max() * h / 1e-2, 2.0))))
+            ladder = [None] * (L + 1)
+            ladder[L] = scipy.linalg.expm(F * (h / 2.0 ** L))
+            for j in range(L - 1, 0, -1):
+                ladder[j] = ladder[j + 1] @ ladder[j + 1]
+            got = self._E[key] = (h, self._expm(self.mode, h), ladder)
             self._standard.add((self.mode, h))
         return got
 
-    def _locate(self, G: np.ndarray, tol: np.ndarray, s_max: float):
-        """The first instant in (0, s_max] a guard passes -tol: (s, the state there, the guard's
-        row), or None when none is passed after all.  Bisection over binary fractions of s_max,
-        the exponentials by squaring expm(F h) (matrix products, no expm per trial; h small
-        enough, ||F h|| <= 0.01, and not so small that I + F h loses F h's digits), then within
-        the last bracket of length h the root of the guard's Taylor polynomial (order 6: error
-        below 1e-17 relative)."""
+    def _taylor(self, z: np.ndarray) -> np.ndarray:
+        """T with z(r) = sum_i r^i T[i] (order TAYLOR), for r within a ladder's last rung."""
         F = self._mode(self.mode)[0]
-        levels = max(1, math.ceil(math.log2(max(np.abs(F).sum(axis=0).max() * s_max / 1e-2, 2.0))))
-        h = s_max / 2.0 ** levels
-        E = scipy.linalg.expm(F * h)
-        powers = [E]
-        for _ in range(levels - 1):
-            E = E @ E
-            powers.append(E)  # powers[j] = expm(F h 2^j)
-        z, s = self.z.copy(), 0.0
-        for j in range(levels - 1, -1, -1):
-            zt = powers[j] @ z
-            if (G @ zt + tol).min() >= 0.0:
-                z, s = zt, s + h * 2.0 ** j
         T = [z]
         for i in range(1, TAYLOR + 1):
             T.append(F @ T[-1] / i)
-        T = np.array(T)  # z(s + r) = sum_i r^i T[i] for r in [0, h]
+        return np.array(T)
+
+    def _propagate(self, z: np.ndarray, r: float, h: float, ladder) -> np.ndarray:
+        """z after r < h in the current mode: the ladder's rungs for r's binary digits, the
+        Taylor polynomial for what is left (below h 2^-L)."""
+        for j in range(1, len(ladder)):
+            step = h / 2.0 ** j
+            if r >= step:
+                z = ladder[j] @ z
+                r -= step
+        return r ** np.arange(TAYLOR + 1) @ self._taylor(z)
+
+    def _locate(self, G: np.ndarray, tol: np.ndarray, s_max: float, sub):
+        """The first instant in (0, s_max] a guard passes -tol: (s, the state there, the guard's
+        row), or None when none is passed after all.  Bisection over the binary fractions of the
+        sub-step (the ladder's rungs: matrix-vector products), then within the last rung the root
+        of the guard's Taylor polynomial (order 6: error below 1e-17 relative)."""
+        h, _, ladder = sub
+        z, s = self.z.copy(), 0.0
+        for j in range(1, len(ladder)):
+            step = h / 2.0 ** j
+            if s + step <= s_max:
+                zt = ladder[j] @ z
+                if (G @ zt + tol).min() >= 0.0:
+                    z, s = zt, s + step
+        rung = h / 2.0 ** (len(ladder) - 1)
+        T = self._taylor(z)
         GT = T @ G.T  # (order, guards)
         def worst(r):  # noqa: E306
             return float((r ** np.arange(TAYLOR + 1) @ GT + tol).min())
-        span = min(h, s_max - s)
+        span = min(rung, s_max - s)
         if worst(span) >= 0.0:
             if s + span < s_max:
-                span = h  # (round-off between the squared and the polynomial: fail at the bracket's end)
+                span = rung  # (round-off between the rungs and the polynomial: fail at the rung's end)
             else:
                 return None
         lo, hi = 0.0, span
         for _ in range(60):
             mid = 0.5 * (lo + hi)
             lo, hi = (mid, hi) if worst(mid) >= 0.0 else (lo, mid)
-        r = lo
-        zr = r ** np.arange(TAYLOR + 1) @ T
+        zr = lo ** np.arange(TAYLOR + 1) @ T
         past = hi ** np.arange(TAYLOR + 1) @ GT + tol
-        return s + r, zr, int(np.argmin(past))
+        return s + lo, zr, int(np.argmin(past))
 
     def _advance(self, z1: np.ndarray, s: float) -> None:
         if self.ledger and s > 0:
