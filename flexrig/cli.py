@@ -281,7 +281,7 @@ def direct_summary(a, rig) -> dict:
         summ.update(ticks=run.observer.metrics.samples - 1 if run.observer.metrics else 0, rate_hz=rig.run.rate_hz,
                     overruns=run.loop.stats.overruns, regulation_start_s=run.firmware.running_since, final_state=run.firmware.state.name,
                     engine="firmware")
-    summ.update(peak_rss_mb=peak_rss_mb())
+    summ.update(peak_rss_mb=peak_rss_mb(), hub=rig.hub.effects_on())
     return summ
 
 

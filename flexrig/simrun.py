@@ -300,7 +300,7 @@ def sim_summary(run: EmbeddedRun, rig: Rig, injections: tuple, out: Path, engine
                         "reasons": {f.name: w for f, w in fw.fault_reasons.items()}})
     summ.update(arm_refused=fw.refusal or None, driver_problem=driver.problem(run.rig.t) or None)
     g = fw.gains
-    summ.update(peak_rss_mb=peak_rss_mb())
+    summ.update(peak_rss_mb=peak_rss_mb(), hub=rig.hub.effects_on())
     summ.update(engine=engine, final_state=fw.state.name, bitrate=rig.bus.bitrate, bus_load_pct=round(load["percent"], 2), wall_s=round(run.wall_s, 3),
                 out_dir=str(out), gains=f"kp {g.kp_nm_per_rad:g}, kv {g.kv_nms_per_rad:g}, kf " + (", ".join(f"{c.kind}@{c.location_m:g} m {c.kf:g}" for c in g.channels) or "none"))
     return summ

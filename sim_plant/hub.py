@@ -144,6 +144,14 @@ class HubConfig:
         return not (self.static_nm or self.viscous_friction_nms_per_rad or self.current_loop_bandwidth_hz or self.torque_quantum_nm
                     or self.torque_slew_nm_per_s or self.motor_inertia_kgm2 or any(self.cogging_amplitudes_nm) or self.backlash_rad)
 
+    def effects_on(self) -> str:
+        """The effect groups on, for a run's summary ("ideal" for none)."""
+        on = {"friction": self.static_nm or self.viscous_friction_nms_per_rad,
+              "current_loop": self.current_loop_bandwidth_hz or self.torque_quantum_nm or self.torque_slew_nm_per_s,
+              "cogging": any(self.cogging_amplitudes_nm), "backlash": self.backlash_rad,
+              "motor_inertia": self.motor_inertia_kgm2 and not self.backlash_rad}
+        return ", ".join(k for k, v in on.items() if v) or "ideal"
+
     def only(self, effect: str) -> "HubConfig":
         """This hub with one group of effects kept (friction, current_loop, cogging, backlash), the rest off."""
         from dataclasses import replace

@@ -347,3 +347,12 @@ def test_a_vendor_drive_turns_the_real_hub_through_its_own_gear(example):
     run = run_embedded(rig, 1.5)
     assert type(run.rig.plant) is HubPlant and run.firmware.state.name == "RUNNING"
     assert abs(run.trajectory.theta[-1] - rig.firmware.theta_f_rad) < 0.2 / rig.firmware.gains.kp_nm_per_rad + 0.01
+
+
+def test_a_runs_summary_names_the_hub_effects_on(capsys):
+    import json
+
+    assert main(["sim", "--direct", "--rig", str(ROOT / "examples" / "real-hub.toml"), "--duration", "0.05", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["hub"] == "friction, current_loop, cogging, backlash"
+    assert main(["sim", "--direct", "--duration", "0.05", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["hub"] == "ideal"
