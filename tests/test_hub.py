@@ -356,3 +356,17 @@ def test_a_runs_summary_names_the_hub_effects_on(capsys):
     assert json.loads(capsys.readouterr().out)["hub"] == "friction, current_loop, cogging, backlash"
     assert main(["sim", "--direct", "--duration", "0.05", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["hub"] == "ideal"
+
+
+def test_the_hub_study_refuses_an_ideal_hub(tmp_path, capsys):
+    code = main(["paper", "--hub", str(ROOT / "examples" / "rig.toml"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "turns no effect on" in err[0]
+
+
+def test_the_hub_study_runs_a_case_against_its_bound():
+    from sim_plant.hub_study import run_one
+
+    m = run_one(("PD2", "friction", REAL))
+    assert 0 < m["final_theta_error"] <= m["coulomb_bound_rad"] == pytest.approx(REAL.static_nm / 14.58)
+    assert m["state"] == "RUNNING" and m["gain_margin"] > 1.0
