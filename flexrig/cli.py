@@ -270,7 +270,7 @@ def direct_summary(a, rig) -> dict:
     if direct_engine(a.engine, rig) == "compiled":
         from sim_plant.direct_jit import direct_metrics_compiled
 
-        got = direct_metrics_compiled(model, rig.firmware, rig.run.duration_s)  # None: a tick left the healthy path
+        got = direct_metrics_compiled(model, rig.firmware, rig.run.duration_s, rig.hub)  # None: a tick left the healthy path
     if got is not None:  # (it starts at regulation: the zeroing of ideal sensors at rest finds offsets 0)
         summ, ticks = got
         summ.update(ticks=ticks, rate_hz=rig.run.rate_hz, overruns=0, regulation_start_s=rig.firmware.zero_ticks / rig.run.rate_hz,
@@ -296,9 +296,10 @@ def direct_engine(choice: str, rig) -> str:
     if choice == "firmware" or rig.firmware.limits.torque_limit_nm is None:
         return "firmware"  # (with no torque limit the firmware refuses to arm: the firmware object says so)
     has_numba = importlib.util.find_spec("numba") is not None
-    if not rig.hub.ideal:  # the compiled loop models the paper's ideal hub; the firmware object steps the real one
+    if not rig.hub.linear:  # the compiled loop models a hub's linear effects; the firmware object steps the rest
         if choice == "compiled":
-            raise UsageError("--engine compiled models the ideal hub; this rig's [hub] has effects on (use --engine firmware or auto)")
+            raise UsageError("--engine compiled models the hub's linear effects only (viscous friction, motor inertia, the current loop); "
+                             "this rig's [hub] has dry friction, cogging or backlash (use --engine firmware or auto)")
         return "firmware"
     if choice == "compiled":
         if not has_numba:

@@ -139,6 +139,12 @@ class HubConfig:
         return max(self.static_friction_nm, self.coulomb_friction_nm)
 
     @property
+    def linear(self) -> bool:
+        """Only effects that keep the plant linear: viscous friction, the motor's inertia, the
+        current loop, the torque's resolution and slew (the compiled direct engine models these)."""
+        return not (self.static_nm or any(self.cogging_amplitudes_nm) or self.backlash_rad)
+
+    @property
     def ideal(self) -> bool:
         """No effect on (with a gear ratio alone nothing changes: it acts through the effects)."""
         return not (self.static_nm or self.viscous_friction_nms_per_rad or self.current_loop_bandwidth_hz or self.torque_quantum_nm
@@ -171,6 +177,32 @@ EFFECTS = {
     "cogging": ("cogging_amplitudes_nm", "cogging_harmonics"),
     "backlash": ("backlash_rad", "contact_stiffness_nm_per_rad", "contact_damping_nms_per_rad", "motor_inertia_kgm2", "encoder_side"),
 }
+
+
+def drive_command(tau: float, prev: float, quantum_nm: float, slew_nm_per_s: float, dt: float) -> float:
+    """The drive's torque command: its resolution (to the nearest step, halves to even), then its
+    slew limit from the previous one (a physical rate, not a clip of input).  Plain scalar code:
+    HubPlant runs it, the compiled direct engine compiles it."""
+    u = tau
+    if quantum_nm > 0.0:
+        u = quantum_nm * np.rint(u / quantum_nm)
+    if slew_nm_per_s > 0.0:
+        du = slew_nm_per_s * dt
+        u = min(max(u, prev - du), prev + du)
+    return u
+
+
+def linear_arrays(model: PlantModel, hub: HubConfig, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """For a hub whose effects are all linear (HubConfig.linear): the exact step on p = [x, (tau_a)]
+    with the held command u, p_next = AB @ [p, u], and the net hub torque's row in [p, u] (the
+    feedthrough of an acceleration channel).  HubPlant's own matrices, cut to what moves."""
+    p = HubPlant(model, hub)
+    mode = (0, FREE)
+    F = p._mode(mode)[0]
+    keep = list(range(2 * p.ne)) + ([p.i_tau] if p.lag else [])
+    cols = keep + [p.i_u]
+    E = scipy.linalg.expm(F * dt)
+    return np.ascontiguousarray(E[np.ix_(keep, cols)]), np.ascontiguousarray(p._net_row(mode)[cols])
 
 
 def make_plant(model: PlantModel, hub: HubConfig = HubConfig(), x0: np.ndarray | None = None) -> ZohPlant:
@@ -260,9 +292,16 @@ class HubPlant:
 
     @property
     def tau(self) -> float:
-        if self.backlash:
-            return self.contact_torque()
-        return self.motor_torque + self.friction_torque() + float(self.z[self.i_cg]) - self.hub.viscous_friction_nms_per_rad * float(self.z[self.ne])
+        return float(self._net_row(self.mode) @ self.z)
+
+    def _net_row(self, mode) -> np.ndarray:
+        """The net torque on the hub-beam as a row in z: what the model's own equations
+        M q'' + D q' + K q = b tau need for the accelerations the mode gives (the drive's torque,
+        friction and cogging less the motor's inertia and viscous share; the mesh's with backlash)."""
+        F = self._mode(mode)[0]
+        n, ne, m = self.n, self.ne, self.model
+        rows = m.M @ F[ne:ne + n] + m.D @ F[:n] + m.K @ np.eye(self.nz)[:n]  # (F[:n] is q' as rows in z)
+        return rows[0]
 
     def friction_torque(self) -> float:
         """The dry friction torque acting now (in stick: the constraint's, the one that holds)."""
@@ -441,14 +480,8 @@ class HubPlant:
 
     # ---- the step -------------------------------------------------------------------------------
     def command(self, tau: float, dt: float) -> float:
-        """The drive's torque command after its resolution and its slew limit (a physical rate, not a clip of input)."""
-        hub, u = self.hub, tau
-        if hub.torque_quantum_nm:
-            u = hub.torque_quantum_nm * round(u / hub.torque_quantum_nm)
-        if hub.torque_slew_nm_per_s:
-            prev, du = float(self.z[self.i_u]), hub.torque_slew_nm_per_s * dt
-            u = min(max(u, prev - du), prev + du)
-        return u
+        """The drive's torque command after its resolution and its slew limit."""
+        return drive_command(tau, float(self.z[self.i_u]), self.hub.torque_quantum_nm, self.hub.torque_slew_nm_per_s, dt)
 
     def step(self, tau: float, dt: float) -> None:
         z = self.z

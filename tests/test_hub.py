@@ -297,7 +297,7 @@ def test_bad_hub_keys_are_one_line_and_exit_2(text, needle, tmp_path, capsys):
 def test_the_compiled_engine_refuses_a_real_hub(capsys):
     code = main(["sim", "--direct", "--engine", "compiled", "--rig", str(ROOT / "examples" / "real-hub.toml"), "--duration", "0.01"])
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1 and "ideal hub" in err[0]
+    assert code == 2 and len(err) == 1 and "linear effects only" in err[0]
 
 
 def test_hub_config_refuses_absurd_values():
@@ -370,3 +370,28 @@ def test_the_hub_study_runs_a_case_against_its_bound():
     m = run_one(("PD2", "friction", REAL))
     assert 0 < m["final_theta_error"] <= m["coulomb_bound_rad"] == pytest.approx(REAL.static_nm / 14.58)
     assert m["state"] == "RUNNING" and m["gain_margin"] > 1.0
+
+
+LINEAR = HubConfig(viscous_friction_nms_per_rad=0.05, motor_inertia_kgm2=1e-4, gear_ratio=10.0, current_loop_bandwidth_hz=160.0,
+                   torque_quantum_nm=0.002, torque_slew_nm_per_s=1000.0)
+
+
+@pytest.mark.parametrize("hub", [LINEAR, replace(LINEAR, current_loop_bandwidth_hz=0.0), replace(LINEAR, torque_quantum_nm=0.0, torque_slew_nm_per_s=0.0)],
+                         ids=["all-linear", "no-lag", "lag-only-drive"])
+@pytest.mark.parametrize("channel", ["strain", "acceleration"])
+def test_the_compiled_direct_engine_steps_the_linear_hub_as_the_firmware_object(hub, channel):
+    """The compiled engine's scope takes the hub's linear effects: its trajectory is the firmware
+    object's on HubPlant (the acceleration channel reads the net hub torque's feedthrough)."""
+    from firmware_model import Channel, FirmwareConfig, Gains, Limits
+    from sim_plant.direct_jit import run_direct_compiled
+
+    ch = Channel("strain", 0.0, 500.0) if channel == "strain" else Channel("acceleration", 1.0, 2.0)
+    cfg = FirmwareConfig(gains=Gains(14.58, 5.83, (ch,)), limits=Limits(torque_limit_nm=10.0))
+    fast = run_direct_compiled(MODEL, cfg, 2.0, hub=hub)
+    ref = run_direct(MODEL, cfg, 2.0, hub=hub)
+    assert fast is not None and ref.firmware.state.name == "RUNNING"
+    tr = ref.trajectory
+    np.testing.assert_allclose(fast.X, tr.X, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(fast.tau[:-1], tr.tau[:-1], rtol=0, atol=1e-10)
+    ideal = run_direct(MODEL, cfg, 2.0).trajectory
+    assert np.max(np.abs(ideal.theta - tr.theta)) > 1e-4  # the hub's effects were there to model
