@@ -11,14 +11,16 @@ so the paper's figures are unchanged).  With any effect on, HubPlant steps the p
   filter), the held command u, the held friction and cogging torques and a constant 1 (the contact's
   offset).  In each *mode* (gap / contact+ / contact-, and slip+ / slip- / stick / no friction)
   the system z' = F z is linear, so a step inside a mode is one matrix product with expm(F dt).
-* Switching events are located: at the step's end every guard of the mode (relative angle inside
-  the play, velocity keeping its sign, holding torque within the static friction) is evaluated;
-  a guard that changed sign is located by bisection on expm(F s) z and the step is split there.  So
+* Switching events are located: every guard of the mode (relative angle inside the play, velocity
+  keeping its sign, holding torque within the static friction) is evaluated at sub-steps of at
+  most pi/8 of the mode's fastest oscillation; a guard that changed sign is located by bisection
+  on expm(F s) z (a ladder of squared exponentials, then a Taylor polynomial) and the step is
+  split there.  So
   the contact and the stick phase switch at the right instant and a stuck hub has velocity 0.0
   exactly (its coordinate is constrained, the friction is the constraint's torque): no chattering.
 * What replaces exactness: the Coulomb/Stribeck magnitude and the cogging torque are held from the
-  start of each tick (or event) over it, as the drive's torque is: error O(dt) in those torques,
-  as for a zero-order hold.  A guard that leaves and re-enters within one tick is not seen.  The
+  start of each sub-step (or event) over it, as the drive's torque is over a tick: error first
+  order in the sub-step.  A guard that leaves and re-enters within one sub-step is not seen.  The
   figure measured against solve_ivp with event detection is in docs/hub.md.
 * Energy: a held friction torque opposes a velocity that keeps its sign until the next event, the
   stick phase does no work, the contact spring stores 1/2 k pen^2 and its damper dissipates, so
@@ -254,7 +256,6 @@ class HubPlant:
         self._modes: dict = {}
         self._E: dict = {}
         self._W: dict = {}
-        self._dt_full = None
         self._standard: set = set()  # (mode, substep length) of the cached exponentials
         self.ledger = ledger
         self.work_in = 0.0  # with ledger: the drive's and the held cogging torque's work so far (J)
@@ -485,12 +486,11 @@ class HubPlant:
 
     def step(self, tau: float, dt: float) -> None:
         z = self.z
-        self._dt_full = dt
         z[self.i_u] = self.command(tau, dt)
         left, events = dt, 0
         while left > 1e-9 * dt:  # (what the sub-steps leave of the tick, to round-off)
             self._set_held()
-            F, G, targets, _, _, tol = self._mode(self.mode)
+            _, G, targets, _, _, tol = self._mode(self.mode)
             g0 = G @ z + tol
             if len(g0) and g0.min() < 0.0 and events < MAX_EVENTS:  # the new command (or a held torque) changes the mode now
                 self._enter(targets[int(np.argmin(g0))])
