@@ -127,12 +127,31 @@ def cmd_paper(a) -> int:
     from .outputs import output_dir, writing
 
     out = output_dir(a.out, "--out")
+    if getattr(a, "hub", None):
+        return paper_hub(a, out)
     trs = run_all(a.workers)
     table = {name: metrics(tr) for name, tr in trs.items()}
     with writing(out, "the figures and metrics.json"):
         write_study(out, trs, table)
     print(format_table(table))
     print(f"wrote {a.out}/metrics.json and {a.out}/fig2.png .. fig8.png")
+    return 0
+
+
+def paper_hub(a, out) -> int:
+    """`flexrig paper --hub RIGFILE`: the five cases with the rig file's real hub, effect by effect."""
+    from sim_plant.hub_study import format_hub_table, run_hub_study
+
+    from .outputs import writing
+    from .rigfile import load_rig
+
+    hub = load_rig(a.hub).hub
+    if hub.ideal:
+        raise UsageError(f"--hub {a.hub}: its [hub] table turns no effect on (see examples/real-hub.toml)")
+    with writing(out, "hub-study.json and hub-study.png"):
+        table = run_hub_study(hub, out, a.workers)
+    print(format_hub_table(table))
+    print(f"wrote {a.out}/hub-study.json and {a.out}/hub-study.png")
     return 0
 
 
@@ -273,18 +292,18 @@ def direct_summary(a, rig) -> dict:
     if direct_engine(a.engine, rig) == "compiled":
         from sim_plant.direct_jit import direct_metrics_compiled
 
-        got = direct_metrics_compiled(model, rig.firmware, rig.run.duration_s)  # None: a tick left the healthy path
+        got = direct_metrics_compiled(model, rig.firmware, rig.run.duration_s, rig.hub)  # None: a tick left the healthy path
     if got is not None:  # (it starts at regulation: the zeroing of ideal sensors at rest finds offsets 0)
         summ, ticks = got
         summ.update(ticks=ticks, rate_hz=rig.run.rate_hz, overruns=0, regulation_start_s=rig.firmware.zero_ticks / rig.run.rate_hz,
                     final_state="RUNNING", engine="compiled")
     else:
-        run = run_direct(model, rig.firmware, rig.run.duration_s, history=False)
+        run = run_direct(model, rig.firmware, rig.run.duration_s, history=False, hub=rig.hub)
         summ = run.metrics
         summ.update(ticks=run.observer.metrics.samples - 1 if run.observer.metrics else 0, rate_hz=rig.run.rate_hz,
                     overruns=run.loop.stats.overruns, regulation_start_s=run.firmware.running_since, final_state=run.firmware.state.name,
                     engine="firmware")
-    summ.update(peak_rss_mb=peak_rss_mb())
+    summ.update(peak_rss_mb=peak_rss_mb(), hub=rig.hub.effects_on())
     return summ
 
 
@@ -299,6 +318,11 @@ def direct_engine(choice: str, rig) -> str:
     if choice == "firmware" or rig.firmware.limits.torque_limit_nm is None:
         return "firmware"  # (with no torque limit the firmware refuses to arm: the firmware object says so)
     has_numba = importlib.util.find_spec("numba") is not None
+    if not rig.hub.linear:  # the compiled loop models a hub's linear effects; the firmware object steps the rest
+        if choice == "compiled":
+            raise UsageError("--engine compiled models the hub's linear effects only (viscous friction, motor inertia, the current loop); "
+                             "this rig's [hub] has dry friction, cogging or backlash (use --engine firmware or auto)")
+        return "firmware"
     if choice == "compiled":
         if not has_numba:
             raise UsageError("--engine compiled needs numba, which did not import here (pip install numba)")
@@ -652,6 +676,7 @@ def build_parser() -> Parser:
 
     pa = sub.add_parser("paper", help="reproduce the paper's simulation study (Figs. 2-8)")
     pa.add_argument("--out", default="paper-out", help="output folder (default ./paper-out)")
+    pa.add_argument("--hub", metavar="RIGFILE", help="instead: the five cases on the rig file's real hub ([hub]), effect by effect")
     pa.add_argument("--workers", type=count(1, 64), default=2, help="processes (default 2)")
     pa.set_defaults(func=cmd_paper)
 
