@@ -194,7 +194,7 @@ class CFirmware:
         ch = self._channels
         k, i, x = r.kind, r.channel, r.value
         if k == B.ZWHY_MOVING:
-            return f"the hub moved at {x:.4g} rad/s during zeroing (still below zero_max_velocity_rad_s {self.config.zero_max_velocity_rad_s} rad/s)"
+            return f"the hub moved at {x:.4g} rad/s during zeroing (it must stay below zero_max_velocity_rad_s {self.config.zero_max_velocity_rad_s} rad/s)"
         if k == B.ZWHY_NO_SAMPLE:
             return f"channel {i} ({ch[i].kind}) had no usable sample during zeroing"
         if k == B.ZWHY_SPREAD:

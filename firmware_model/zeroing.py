@@ -76,7 +76,7 @@ class Zeroing:
     def add(self, thetadot: float, f_raw: tuple[float, ...], usable: list[bool]) -> None:
         """One sample into the tare window; completes (ZEROED or REFUSED_*) at the window's end."""
         if abs(thetadot) > self.still:
-            return self._refuse(ZeroState.REFUSED_MOVING, f"the hub moved at {thetadot:.4g} rad/s during zeroing (still below zero_max_velocity_rad_s {self.still} rad/s)")
+            return self._refuse(ZeroState.REFUSED_MOVING, f"the hub moved at {thetadot:.4g} rad/s during zeroing (it must stay below zero_max_velocity_rad_s {self.still} rad/s)")
         for i, ok in enumerate(usable):
             if not ok:
                 return self._refuse(ZeroState.REFUSED_CHANNEL, f"channel {i} ({self.channels[i].kind}) had no usable sample during zeroing")

@@ -486,17 +486,14 @@ def bench_tune() -> dict:
 
 
 def bench_rss(seconds: float) -> dict:
-    def peak(cmd):
-        # a fresh parent per measurement: RUSAGE_CHILDREN is the largest child of that parent only
-        probe = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:], check=True, capture_output=True); "
-                 "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
-        r = subprocess.run([sys.executable, "-c", probe, *cmd], check=True, capture_output=True, text=True)
-        return int(r.stdout.strip()) / 1024.0
-
-    base = peak([sys.executable, "-c", "import flexrig.cli, flexrig.simrun"])
+    """Peak RSS of `flexrig sim` (its summary's, the process's own high-water mark) beside the
+    imports alone, measured the same way."""
+    probe = "import flexrig.cli, flexrig.simrun; print(flexrig.simrun.peak_rss_mb())"
+    base = float(subprocess.run([sys.executable, "-c", probe], check=True, capture_output=True, text=True).stdout)
     with tempfile.TemporaryDirectory() as d:
-        sim = peak([sys.executable, "-m", "flexrig", "sim", "--duration", str(seconds), "--out", d, "--json"])
-    return {"sim_peak_rss_mb": sim, "sim_baseline_rss_mb": base}
+        r = subprocess.run([sys.executable, "-m", "flexrig", "sim", "--duration", str(seconds), "--out", d, "--json"],
+                           check=True, capture_output=True, text=True)
+    return {"sim_peak_rss_mb": json.loads(r.stdout)["peak_rss_mb"], "sim_baseline_rss_mb": base}
 
 
 def bench_soak(short_s: float, long_s: float) -> dict:

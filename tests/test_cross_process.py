@@ -150,8 +150,13 @@ def test_a_killed_firmware_leaves_a_readable_log_and_telemetry(remote_bus, tmp_p
     with reaping(rig, fw):
         answering(remote_bus)
         assert ctl(remote_bus, "arm").returncode == 0
-        deadline = time.monotonic() + 120  # run until telemetry has 1000 rows (however fast the machine is), then kill
-        while not tel.exists() or tel.read_text().count("\n") < 1100:
+        deadline = time.monotonic() + 120  # run until telemetry has 1000 rows and 100 of them RUNNING (however loaded the machine), then kill
+
+        def running_rows() -> int:
+            lines = tel.read_text().splitlines() if tel.exists() else []
+            return sum(1 for line in lines[1:] if line.split(",")[1:2] == ["3"]) if len(lines) > 1100 else 0
+
+        while running_rows() < 100:
             assert time.monotonic() < deadline and fw.poll() is None
             time.sleep(0.2)
         fw.send_signal(signal.SIGKILL)
