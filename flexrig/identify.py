@@ -16,10 +16,13 @@ experiments (firmware_model/experiment.py), fitted through the project's plant m
    s^2 (J^T J)^-1 with s^2 the weighted residual variance.  The stated uncertainty is three
    standard deviations.
 
-Extending the fit (issue 21's hub friction, Coulomb and viscous): append entries to
-fitted_parameters() whose
-`put` writes the new rig-file keys, and let `simulate` step the hub's nonlinear model; the
-covariance and the report take any number of entries."""
+The hub (issue 21): with the rig file's [hub] viscous friction set (a nonzero start), it is fitted
+too ([hub].viscous_friction_nms_per_rad); a hub with linear effects only (viscous friction, the
+motor's inertia, the current loop, the torque's resolution and slew) is simulated exactly by its
+own matrices (sim_plant.hub.linear_arrays, the drive's command by drive_command).  Coulomb friction,
+cogging and backlash are not fitted: the nonlinear HubPlant steps about 120 us per tick in Python,
+and the fit's hundreds of simulations of 10^4-tick records would take minutes; a start with any of
+them on is refused in one line (set them to 0 for the fit)."""
 from __future__ import annotations
 
 import math
@@ -260,11 +263,31 @@ def _gauge(i: int) -> Fitted:
     return Fitted(f"strain_gauges[{i}].neutral_axis_m", "m", lambda rig: rig.strain_gauges[i].neutral_axis_m, put)
 
 
+def _hub(name: str, unit: str) -> Fitted:
+    return Fitted(f"hub.{name}", unit, lambda rig: getattr(rig.hub, name),
+                  lambda rig, v: replace(rig, hub=replace(rig.hub, **{name: v})))
+
+
+HUB_FITTED = (("viscous_friction_nms_per_rad", "N m s/rad"),)  # fitted when the rig file's start is nonzero
+HUB_UNMODELLED = ("coulomb_friction_nm", "static_friction_nm", "backlash_rad")  # (and cogging): nonlinear, not simulated by the fit
+
+
 def fitted_parameters(rig) -> list[Fitted]:
-    """The parameter vector: the plant's, then each gauge's gain (c: strain = c y'')."""
+    """The parameter vector: the plant's, then each gauge's gain (c: strain = c y''), then the
+    hub's viscous friction when the rig file starts it nonzero."""
     out = [_plant("flexural_rigidity_nm2", "N m^2"), _plant("linear_density_kg_per_m", "kg/m"), _plant("tip_mass_kg", "kg"),
            _plant("hub_inertia_kgm2", "kg m^2"), _plant("damping_ratio", "")]
-    return out + [_gauge(i) for i in range(len(rig.strain_gauges))]
+    hub = [_hub(k, u) for k, u in HUB_FITTED if getattr(rig.hub, k) > 0]
+    return out + [_gauge(i) for i in range(len(rig.strain_gauges))] + hub
+
+
+def check_hub(rig) -> None:
+    """The fit simulates the hub's linear effects only: a start with Coulomb friction, cogging or
+    backlash on is refused (one line)."""
+    on = [k for k in HUB_UNMODELLED if getattr(rig.hub, k)] + (["cogging_amplitudes_nm"] if any(rig.hub.cogging_amplitudes_nm) else [])
+    if on:
+        raise IdentifyError(f"{rig.source} [hub]: identify simulates the hub's linear effects only (viscous friction, motor inertia, "
+                            f"current loop, torque resolution and slew); set {', '.join(on)} to 0 for the fit")
 
 
 try:
@@ -323,7 +346,22 @@ def simulate(rig, u: np.ndarray, channels: list[str]):
 
     model = make_model(rig)
     n = model.n_dof
-    Ad, Bd = model.zoh(1.0 / rig.run.rate_hz)
+    dt = 1.0 / rig.run.rate_hz
+    hub = rig.hub
+    if hub.ideal:
+        Ad, Bd = model.zoh(dt)
+        net = None
+    else:  # the hub's linear effects: its exact step on [x, (the drive's lagged torque)] with the held command
+        from sim_plant.hub import drive_command, linear_arrays
+
+        AB, net = linear_arrays(model, hub, dt)
+        Ad, Bd = np.ascontiguousarray(AB[:, :-1]), np.ascontiguousarray(AB[:, -1])
+        if hub.torque_quantum_nm or hub.torque_slew_nm_per_s:
+            cmd, prev = np.empty(len(u)), 0.0
+            for k, tk in enumerate(u):
+                cmd[k] = prev = drive_command(float(tk), prev, hub.torque_quantum_nm, hub.torque_slew_nm_per_s, dt)
+            u = cmd
+    ns = Ad.shape[0]  # 2n, plus the lagged torque with a current loop
     rows, ds = [], []
     for ch in channels:
         if ch == "theta":
@@ -342,13 +380,17 @@ def simulate(rig, u: np.ndarray, channels: list[str]):
             m = model.output("strain", g.location_m)
             rows.append(m.C * g.neutral_axis_m * 1e6), ds.append(m.d * g.neutral_axis_m * 1e6)
     C, d = np.array(rows), np.array(ds)
+    if ns > 2 * n:
+        C = np.hstack([C, np.zeros((len(rows), ns - 2 * n))])
+    if net is not None:  # a feedthrough multiplies the net hub torque (friction and the lag included), not the command
+        C, d = C + d[:, None] * net[None, :-1], d * net[-1]
     if _LSIM is not None:
         return _LSIM(Ad, Bd, C, d, np.ascontiguousarray(u, dtype=float))
     from scipy.signal import dlsim
 
     N = len(u)
     _, Y, _ = dlsim((Ad, Bd[:, None], C, d[:, None], 1.0 / rig.run.rate_hz), u)
-    F = np.zeros((N, len(channels), 2 * n))
+    F = np.zeros((N, len(channels), ns))
     P = C.copy()
     for k in range(N):
         F[k] = P
@@ -521,6 +563,7 @@ class Identified:
 def identify(log_path: Path, rig) -> Identified:
     if rig.driver.profile != "flexrig":
         raise IdentifyError(f"identify reads the flexrig driver's frames; this rig's driver is {rig.driver.profile}")
+    check_hub(rig)
     codec = rig.codec()
     log = read_log(log_path, codec)
     rate = rig.run.rate_hz
@@ -593,6 +636,7 @@ def identified_toml(idf: Identified, rig, log_path: Path) -> str:
     data = read_rig_file(Path(rig.source)) if rig.source != "<defaults>" else {}
     fit = idf.fit
     plant = dict(data.get("plant", {}))
+    hub = dict(data.get("hub", {}))
     gauges = [dict(g) for g in data.get("strain_gauges", [{}] * len(rig.strain_gauges))]
     for g, cfg in zip(gauges, rig.strain_gauges):
         g.setdefault("location_m", cfg.location_m)
@@ -604,6 +648,10 @@ def identified_toml(idf: Identified, rig, log_path: Path) -> str:
             plant[name] = float(f"{v:.6g}")
             comments[f"plant.{name}"] = f"+- {K_SIGMA * s:.3g} {p.unit}".rstrip()
             unc[f"{name}_uncertainty"] = float(f"{K_SIGMA * s:.4g}")
+        elif p.key.startswith("hub."):
+            hub[name] = float(f"{v:.6g}")
+            comments[f"hub.{name}"] = f"+- {K_SIGMA * s:.3g} {p.unit}"
+            unc[f"{name}_uncertainty"] = float(f"{K_SIGMA * s:.4g}")
         else:
             i = int(p.key.split("[")[1].split("]")[0])
             gauges[i]["neutral_axis_m"] = float(f"{v:.6g}")
@@ -611,6 +659,8 @@ def identified_toml(idf: Identified, rig, log_path: Path) -> str:
     out = dict(data)
     out["plant"] = {"length_m": plant.pop("length_m"), **plant}
     out["strain_gauges"] = gauges
+    if hub:
+        out["hub"] = hub
     gi = [i for i, p in enumerate(fit.params) if p.key.startswith("strain_gauges")]
     out["identification"] = {
         "log": str(log_path),

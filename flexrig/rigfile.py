@@ -85,6 +85,7 @@ class IdentificationInfo:
     tip_mass_kg_uncertainty: float = 0.0
     hub_inertia_kgm2_uncertainty: float = 0.0
     damping_ratio_uncertainty: float = 0.0
+    viscous_friction_nms_per_rad_uncertainty: float = 0.0  # the hub's ([hub]), when fitted
     neutral_axis_m_uncertainty: tuple[float, ...] = ()  # per strain gauge
     mode_frequencies_hz: tuple[float, ...] = ()
     mode_frequency_uncertainties_hz: tuple[float, ...] = ()

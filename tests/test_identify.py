@@ -159,3 +159,32 @@ def test_a_start_far_off_still_finds_the_plant(lab, tmp_path, capsys):
     assert summ["chi2"] < 4
     for p in fitted_parameters(truth):
         assert abs(summ[p.key]["value"] - p.get(truth)) <= summ[p.key]["uncertainty"], p.key
+
+
+# issue 21: the hub's viscous friction (a bearing and gear's, not the paper's ideal hub) is fitted
+# when the rig file starts it nonzero; the start here is 50 % high
+def test_the_hubs_viscous_friction_is_fitted_within_its_stated_uncertainty(tmp_path, capsys):
+    (tmp_path / "truth.toml").write_text(TRUTH + "\n[hub]\nviscous_friction_nms_per_rad = 0.03\n")
+    (tmp_path / "start.toml").write_text(START + "\n[hub]\nviscous_friction_nms_per_rad = 0.045\n")
+    truth, start = load_rig(tmp_path / "truth.toml"), load_rig(tmp_path / "start.toml")
+    assert [p.key for p in fitted_parameters(start)][-1] == "hub.viscous_friction_nms_per_rad"
+    assert "hub.viscous_friction_nms_per_rad" not in [p.key for p in fitted_parameters(load_rig(None))]  # (the ideal hub: not fitted)
+    specs = parse_experiment("step:duration=1.5") + parse_experiment("chirp:duration=3") + parse_experiment("release:duration=3")
+    run_experiments(truth, specs, tmp_path / "can.log")
+    assert main(["identify", str(tmp_path / "can.log"), "--rig", str(tmp_path / "start.toml"), "--out", str(tmp_path / "o"), "--json"]) == 0
+    summ = json.loads(capsys.readouterr().out)
+    got = summ["hub.viscous_friction_nms_per_rad"]
+    assert abs(got["value"] - 0.03) <= got["uncertainty"] < 0.3 * 0.03, got
+    for p in fitted_parameters(truth):
+        assert abs(summ[p.key]["value"] - p.get(truth)) <= summ[p.key]["uncertainty"], (p.key, summ[p.key], p.get(truth))
+    rig = load_rig(tmp_path / "o" / "identified.toml")
+    assert rig.hub.viscous_friction_nms_per_rad == pytest.approx(got["value"], rel=1e-5)
+    assert rig.identification.viscous_friction_nms_per_rad_uncertainty == pytest.approx(got["uncertainty"], rel=1e-2)
+
+
+def test_a_start_with_coulomb_friction_is_refused_in_one_line(lab, tmp_path, capsys):
+    d, _ = lab
+    (tmp_path / "start.toml").write_text(START + "\n[hub]\ncoulomb_friction_nm = 0.05\nviscous_friction_nms_per_rad = 0.02\n")
+    assert main(["identify", str(d / "can.log"), "--rig", str(tmp_path / "start.toml"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "coulomb_friction_nm" in err and "linear effects only" in err, err
