@@ -519,11 +519,18 @@ def cmd_sweep(a) -> int:
     import time as _t
 
     from .outputs import output_dir, writing
-    from .sweep import AXES, build_cases, check_durations, check_format, dask_client, plot, run_cases, write_table
+    from .sweep import AXES, build_cases, check_durations, check_format, dask_client, plot, rig_case, run_cases, write_table
 
+    rig = None
+    if a.rig is not None:
+        from .rigfile import load_rig
+
+        rig = load_rig(a.rig)
+    a.model = a.model or (rig.model.kind if rig else "amm")
+    a.modes = a.modes if a.modes is not None else (rig.model.modes if rig else 4)
     check_model(a.model, a.modes, None)
     specs = {k: getattr(a, k) for k in AXES if getattr(a, k, None) is not None}
-    cases, rows = build_cases(specs, a.random, a.seed)
+    cases, rows = build_cases(specs, a.random, a.seed, base=rig_case(rig) if rig else None)
     check_durations(cases, a.duration)
     check_format(a.format)
     out = output_dir(a.out, "--out")
@@ -739,8 +746,10 @@ def build_parser() -> Parser:
     w.add_argument("--random", type=integer, help="draw this many random cases from the LO:HI ranges")
     w.add_argument("--seed", type=count(0, 2**31), default=0)
     w.add_argument("--duration", type=positive_float, default=10.0, help="simulated seconds per case")
-    w.add_argument("--model", choices=["amm", "fem"], default="amm")
-    w.add_argument("--modes", type=integer, default=4, help="assumed modes (default 4)")
+    w.add_argument("--rig", help="rig file: the base case (plant, gains, channels, setpoint, rate, torque limit, model and its [hub]: "
+                   "any hub effect on runs the cases on the firmware object); default: the paper's kf = 500 case")
+    w.add_argument("--model", choices=["amm", "fem"], help="default amm (the rig file's with --rig)")
+    w.add_argument("--modes", type=integer, help="assumed modes (default 4; the rig file's with --rig)")
     w.add_argument("--workers", type=count(1, 256), default=2, help="local processes (default 2)")
     w.add_argument("--dask", metavar="ADDRESS", help="send chunks to this Dask scheduler, e.g. tcp://127.0.0.1:8786")
     w.add_argument("--format", choices=["csv", "parquet"], default="csv")

@@ -16,7 +16,6 @@ import numpy as np
 
 from firmware_model import Channel
 from firmware_model.errors import ConfigurationError
-from sim_plant import BeamParams
 from sim_plant.sweep import Case, run_batch
 
 # option name -> (where it goes, field)
@@ -60,7 +59,17 @@ def parse_spec(name: str, text: str, random: bool) -> tuple[str, tuple[float, ..
     raise SweepError(f"--{name.replace('_', '-')} {text!r}: expected a number, LO:HI:N (N a whole number >= 1) or LO:HI")
 
 
-def build_cases(specs: dict[str, str], random_n: int | None, seed: int = 0) -> tuple[list[Case], list[dict]]:
+def rig_case(rig) -> Case:
+    """The case a rig file states: its plant, gains and channels, setpoint, rate, torque limit and
+    its [hub] (any hub effect on: the cases run on the firmware object, sim_plant.sweep.run_batch)."""
+    fw = rig.firmware
+    return Case(params=rig.plant, kp=fw.gains.kp_nm_per_rad, kv=fw.gains.kv_nms_per_rad, channels=tuple(fw.gains.channels),
+                theta_f=fw.theta_f_rad, rate_hz=rig.run.rate_hz, torque_limit=fw.limits.torque_limit_nm, hub=rig.hub)
+
+
+def build_cases(specs: dict[str, str], random_n: int | None, seed: int = 0, base: Case | None = None) -> tuple[list[Case], list[dict]]:
+    """The cases: `base` (the paper's kf = 500 case by default; `rig_case` for --rig) with the
+    options' values; the channel options set its first channel."""
     parsed = {k: parse_spec(k, v, random_n is not None) for k, v in specs.items()}
     if random_n is not None:
         if not 1 <= random_n <= MAX_CASES:
@@ -82,8 +91,8 @@ def build_cases(specs: dict[str, str], random_n: int | None, seed: int = 0) -> t
         for k, v in row.items():
             where, fld = AXES[k]
             {"case": case, "channel": chan, "plant": plant}[where][fld] = v
-        c = Case(seed=seed + i)
-        c = replace(c, params=replace(BeamParams(), **plant), channels=(replace(Channel(), **chan),), **case)
+        b = base if base is not None else Case()
+        c = replace(b, seed=seed + i, params=replace(b.params, **plant), channels=(replace(b.channels[0], **chan),) + tuple(b.channels[1:]), **case)
         cases.append(c)
     return cases, rows
 

@@ -85,7 +85,7 @@ def _cases(rig, cands: list[Candidate], plants: list):
         ch = tuple(replace(x, kf=k) for x, k in zip(chans, c.kf))
         for p in plants:
             out.append(Case(params=p, kp=c.kp, kv=c.kv, channels=ch, theta_f=rig.firmware.theta_f_rad, rate_hz=rig.run.rate_hz,
-                            torque_limit=rig.firmware.limits.torque_limit_nm))
+                            torque_limit=rig.firmware.limits.torque_limit_nm, hub=rig.hub))
     return out
 
 

@@ -105,3 +105,28 @@ def test_shared_plant_lane_kernel_equals_the_per_case_kernel(monkeypatch):
     for a, b in zip(lanes, per_case):
         for k in METRIC_KEYS:
             assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-12), k  # (the noise streams are the same too)
+
+
+def test_a_sweep_with_a_rig_file_runs_its_real_hub(tmp_path, capsys):
+    """--rig: the rig file's plant, gains and [hub] are the base case; its hub effects change the
+    runs (against the same cases with the ideal hub), and the command's table is those runs."""
+    from dataclasses import replace
+
+    from flexrig.rigfile import load_rig
+    from flexrig.sweep import rig_case
+    from sim_plant.hub import HubConfig
+
+    rig = load_rig("examples/real-hub.toml")
+    base = rig_case(rig)
+    cases, _ = build_cases({"kf": "300:600:2"}, None, base=base)
+    assert all(c.hub == rig.hub and not c.hub.ideal and c.params == rig.plant for c in cases)
+    assert [c.channels[0].kf for c in cases] == [300.0, 600.0]
+    real = run_batch(cases, 1.0)
+    ideal = run_batch([replace(c, hub=HubConfig()) for c in cases], 1.0, kernel="firmware")
+    assert all(abs(r["peak_torque"] - i["peak_torque"]) > 1e-3 or abs(r["tip_overshoot_pct"] - i["tip_overshoot_pct"]) > 1e-3
+               for r, i in zip(real, ideal))
+    assert main(["sweep", "--rig", "examples/real-hub.toml", "--kf", "300:600:2", "--duration", "1", "--workers", "1",
+                 "--out", str(tmp_path), "--json"]) == 0
+    capsys.readouterr()
+    rows = list(csv.DictReader(open(tmp_path / "sweep.csv")))
+    assert [float(r["peak_torque"]) for r in rows] == pytest.approx([m["peak_torque"] for m in real], rel=1e-12)

@@ -85,3 +85,15 @@ def test_on_a_local_dask_cluster_it_chooses_the_same_gains(paper, tmp_path):
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None) as cluster:
         remote = _tune("--out", str(tmp_path), "--dask", cluster.scheduler_address)
     assert (remote["kp"], remote["kv"], remote["kf"], remote["tip_settle_s"]) == (local["kp"], local["kv"], local["kf"], local["tip_settle_s"])
+
+
+def test_the_cases_tune_runs_carry_the_rig_files_hub():
+    from flexrig.rigfile import load_rig
+    from flexrig.tune import Candidate, _cases, corners
+
+    rig = load_rig("examples/real-hub.toml")
+    g = rig.firmware.gains
+    cands = [Candidate(g.kp_nm_per_rad, g.kv_nms_per_rad, tuple(c.kf for c in g.channels))]
+    cases = _cases(rig, cands, corners(rig, 0.1))
+    assert len(cases) > 1 and all(c.hub == rig.hub and not c.hub.ideal for c in cases)
+    assert all(c.hub.ideal for c in _cases(load_rig(None), cands, [load_rig(None).plant]))
