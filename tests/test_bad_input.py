@@ -56,6 +56,7 @@ ROWS = [
     (["ctl", "setpoint", "9", "--rig", str(EXAMPLES / "rig.toml"), *CTL], None, "outside the joint limits [-3.2, 3.2]"),
     (["sim", "--direct", "--modes", "31"], None, "modes must be an integer in [1, 30]"),
     (["sweep", "--modes", "31", "--out", "{tmp}/w"], None, "modes must be an integer in [1, 30]"),
+    (["sweep", "--rig", "{rig}", "--out", "{tmp}/w"], "[hub]\nviscous_friction_nms_per_rad = -0.1\n", "viscous_friction_nms_per_rad must be >= 0"),
     (["modes", "--modes", "0"], None, "modes must be an integer in [1, 30]"),
     (["sim", "--rig", "{rig}"], "[model]\nmodes = 400\n", "modes must be an integer in [1, 30]"),
     (["modes", "--model", "fem", "--elements", "401"], None, "elements must be an integer in [1, 400]"),
