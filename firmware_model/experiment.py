@@ -39,24 +39,36 @@ class ExperimentSpec:
 
     def problem(self, limits: Limits, theta_rad: float, rate_hz: float) -> str:
         """Why the firmware refuses this request with the hub at theta_rad ('' if it does not)."""
-        if self.kind not in KINDS:
-            return f"unknown experiment {self.kind!r} (known: {', '.join(KINDS)})"
-        vals = (self.amplitude, self.torque_envelope_nm, self.angle_envelope_rad, self.duration_s, self.f_low_hz, self.f_high_hz)
-        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals):
-            return f"{self.kind}: every value of the request must be a finite number, got {vals}"
-        lim = limits.torque_limit_nm
-        if lim is None:
-            return "no torque limit is set (torque_limit_nm in the rig file): no experiment can run"
-        if not 0 < self.torque_envelope_nm <= lim:
-            return f"{self.kind}: torque envelope {self.torque_envelope_nm:g} N m must be in (0, torque_limit_nm = {lim:g}] N m"
-        if not self.angle_envelope_rad > 0:
-            return f"{self.kind}: angle envelope must be > 0 rad, got {self.angle_envelope_rad:g}"
+        why = self.request_problem(limits, rate_hz)
+        if why:
+            return why
         if not math.isfinite(theta_rad):
             return f"{self.kind}: the hub angle is not known yet (no plausible encoder sample)"
         lo, hi = theta_rad - self.angle_envelope_rad, theta_rad + self.angle_envelope_rad
         if not (limits.theta_min_rad <= lo and hi <= limits.theta_max_rad):
             return (f"{self.kind}: the angle envelope [{lo:.4f}, {hi:.4f}] rad around the hub's {theta_rad:.4f} rad leaves the joint "
                     f"limits [{limits.theta_min_rad}, {limits.theta_max_rad}] rad")
+        return ""
+
+    def request_problem(self, limits: Limits | None, rate_hz: float | None) -> str:
+        """What is wrong with the request itself, wherever the hub is ('' if nothing): the part of
+        the firmware's rule an operator host checks before sending (without the limits or the
+        rate where it does not know them)."""
+        if self.kind not in KINDS:
+            return f"unknown experiment {self.kind!r} (known: {', '.join(KINDS)})"
+        vals = (self.amplitude, self.torque_envelope_nm, self.angle_envelope_rad, self.duration_s, self.f_low_hz, self.f_high_hz)
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals):
+            return f"{self.kind}: every value of the request must be a finite number, got {vals}"
+        lim = limits.torque_limit_nm if limits is not None else math.inf
+        if lim is None:
+            return "no torque limit is set (torque_limit_nm in the rig file): no experiment can run"
+        if not 0 < self.torque_envelope_nm <= lim:
+            return f"{self.kind}: torque envelope {self.torque_envelope_nm:g} N m must be in (0, torque_limit_nm = {lim:g}] N m"
+        if not self.angle_envelope_rad > 0:
+            return f"{self.kind}: angle envelope must be > 0 rad, got {self.angle_envelope_rad:g}"
+        if limits is not None and 2 * self.angle_envelope_rad > limits.theta_max_rad - limits.theta_min_rad:
+            return (f"{self.kind}: the angle envelope +-{self.angle_envelope_rad:g} rad leaves the joint limits "
+                    f"[{limits.theta_min_rad}, {limits.theta_max_rad}] rad wherever the hub is")
         if not self.duration_s > 0:
             return f"{self.kind}: duration must be > 0 s, got {self.duration_s:g}"
         if self.amplitude == 0:
@@ -67,11 +79,12 @@ class ExperimentSpec:
             return ""
         if abs(self.amplitude) > self.torque_envelope_nm:
             return f"{self.kind}: amplitude {self.amplitude:g} N m exceeds the torque envelope {self.torque_envelope_nm:g} N m"
-        nyquist = 0.5 * rate_hz
         if self.kind == "chirp" and not 0 <= self.f_low_hz < self.f_high_hz:
             return f"chirp: the band must have 0 <= f_low < f_high, got {self.f_low_hz:g} .. {self.f_high_hz:g} Hz"
-        if not 0 < self.f_high_hz < 0.25 * rate_hz:
-            return f"{self.kind}: f_high {self.f_high_hz:g} Hz must be in (0, {0.5 * nyquist:g}) Hz (half the Nyquist frequency at {rate_hz:g} Hz)"
+        top = 0.25 * rate_hz if rate_hz is not None else math.inf
+        if not 0 < self.f_high_hz < top:
+            return f"{self.kind}: f_high {self.f_high_hz:g} Hz must be in (0, {top:g}) Hz (half the Nyquist frequency at {rate_hz:g} Hz)" \
+                if rate_hz is not None else f"{self.kind}: f_high must be > 0 Hz, got {self.f_high_hz:g}"
         if self.kind == "release" and 1.0 / self.f_high_hz >= self.duration_s:
             return f"release: the doublet (1 / f_high = {1.0 / self.f_high_hz:g} s) must be shorter than the duration {self.duration_s:g} s"
         return ""

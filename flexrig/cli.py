@@ -244,13 +244,14 @@ def cmd_sim(a) -> int:
 
 def cmd_sim_experiments(a, rig) -> int:
     """`flexrig sim --experiment ...`: the identification experiments on the CAN rig, logged."""
-    from .experiments import parse_experiment, run_experiments
+    from .experiments import check_requests, parse_experiment, run_experiments
     from .outputs import output_dir, writing
 
     if a.direct or a.fault or a.engine not in ("auto",):
         raise UsageError("--experiment runs on the CAN rig with the Python firmware (the C firmware refuses experiments): "
                          "leave out --direct, --fault and --engine")
     specs = [s for text in a.experiment for s in parse_experiment(text)]
+    check_requests(rig, specs)
     out = output_dir(a.out or fresh_out_dir(), "--out")
     run = run_experiments(rig, specs, out / "can.log")
     summ = {"experiments": run.experiments, "final_state": run.final_state, "wall_s": round(run.wall_s, 3), "log": str(out / "can.log")}
@@ -449,8 +450,13 @@ def cmd_ctl_experiment(a) -> int:
     d = DEFAULTS[a.value]
     given = {"amplitude": a.amplitude, "torque_envelope_nm": a.torque_envelope, "angle_envelope_rad": a.angle_envelope,
              "duration_s": a.exp_duration, "f_low_hz": a.f_low, "f_high_hz": a.f_high}
+    if a.value == "step" and (a.f_low is not None or a.f_high is not None):
+        raise UsageError("--f-low and --f-high go with chirp and release, not with step")
     spec = ExperimentSpec(a.value, **{k: d[k] if v is None else v for k, v in given.items()})
     rig = load_rig(a.rig) if a.rig else None
+    why = spec.request_problem(rig.firmware.limits if rig else None, rig.run.rate_hz if rig else None)
+    if why:  # the firmware's own rule, before anything is sent (the hub's angle is checked below, with --rig)
+        raise UsageError(why)
     codec = Codec()
     for sig, v in experiment_values(codec, spec).items():
         codec.check_range(EXPERIMENT_MESSAGE, sig, v)
@@ -534,7 +540,7 @@ def cmd_sweep(a) -> int:
     check_durations(cases, a.duration)
     check_format(a.format)
     out = output_dir(a.out, "--out")
-    client = dask_client(a.dask) if a.dask else None  # connects now: an unreachable scheduler fails before any work
+    client = dask_client(a.dask) if a.dask is not None else None  # connects now: an unreachable scheduler fails before any work
     try:
         t0 = _t.perf_counter()
         results = run_cases(cases, a.duration, a.model, a.modes, a.workers, client=client, progress=None if a.json else progress_bar())
@@ -577,7 +583,7 @@ def cmd_identify(a) -> int:
             **{p.key: {"value": float(f"{v:.6g}"), "uncertainty": float(f"{3 * s:.3g}")} for p, v, s in zip(fit.params, fit.values, fit.std)},
             "wall_s": round(wall, 3), "rig_file": str(out / "identified.toml"), "report": str(out / "report.md")}
     print(json.dumps(summ) if a.json else "\n".join(f"{k:38s} {v}" for k, v in summ.items()))
-    return 0
+    return 0 if fit.explains else 1  # (the outputs are written: the report shows what did not fit)
 
 
 def cmd_tune(a) -> int:
@@ -601,7 +607,7 @@ def cmd_tune(a) -> int:
                              f"{name} must be in [{lo:g}, {hi:g}], got {v!r}")
     lim = Limits(a.max_overshoot, a.torque_fraction, a.min_margin, a.spread)
     out = output_dir(a.out, "--out")
-    client = dask_client(a.dask) if a.dask else None
+    client = dask_client(a.dask) if a.dask is not None else None
     try:
         res = tune(rig, lim, lambda cases: run_cases(cases, lim.duration_s, rig.model.kind, rig.model.modes, a.workers, client=client))
     finally:

@@ -46,10 +46,16 @@ def parse_experiment(text: str) -> list[ExperimentSpec]:
     if kind not in KINDS:
         raise UsageError(f"--experiment {text!r}: the kind must be one of {', '.join(KINDS)} or all")
     values = dict(DEFAULTS[kind])
+    seen = set()
     for item in filter(None, rest.split(",")):
         key, eq, v = item.partition("=")
         if not eq or key not in KEYS:
             raise UsageError(f"--experiment {text!r}: {item!r} is not KEY=VALUE with KEY one of {', '.join(KEYS)}")
+        if key in seen:
+            raise UsageError(f"--experiment {text!r}: {key} is given twice")
+        if kind == "step" and key in ("f_low", "f_high"):
+            raise UsageError(f"--experiment {text!r}: {key} goes with chirp and release, not with step")
+        seen.add(key)
         try:
             values[KEYS[key]] = float(v)
         except ValueError:
@@ -63,6 +69,18 @@ class ExperimentRun:
     experiments: list[dict] = field(default_factory=list)  # per request: kind, times, result, outcome
     wall_s: float = 0.0
     final_state: str = ""
+
+
+def check_requests(rig: Rig, specs: list[ExperimentSpec]) -> None:
+    """What an operator host refuses before sending: a value the frame cannot carry, then the
+    firmware's own rule (the hub's angle is the firmware's to check)."""
+    codec = rig.codec()
+    for s in specs:
+        for sig, v in experiment_values(codec, s).items():
+            codec.check_range(EXPERIMENT_MESSAGE, sig, v)
+        why = s.request_problem(rig.firmware.limits, rig.run.rate_hz)
+        if why:
+            raise UsageError(f"--experiment: {why}")
 
 
 def run_experiments(rig: Rig, specs: list[ExperimentSpec], log_path: Path | None, gap_s: float = GAP_S,

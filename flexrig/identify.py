@@ -63,6 +63,7 @@ class Log:
 
 
 NEEDED = ("TorqueCommand", "MotorFeedback", "StrainSample", "TipAccel")
+MAX_MISSING = 0.01  # a record missing more of any signal's samples than this is refused, not fitted
 
 
 def read_log(path: Path, codec) -> Log:
@@ -72,6 +73,8 @@ def read_log(path: Path, codec) -> Log:
     from hal.codec import Drop, E2EReceiver
     from hal.firmware_io import EXPERIMENT_MESSAGE, experiment_kinds, experiment_spec
 
+    if path.is_dir():
+        raise IdentifyError(f"{path}: is a folder, not a log file")
     if not path.is_file():
         raise IdentifyError(f"{path}: no such log file")
     rx = E2EReceiver(codec, None)
@@ -81,7 +84,7 @@ def read_log(path: Path, codec) -> Log:
     n = 0
     try:
         reader = can.LogReader(str(path))
-    except (ValueError, ImportError, NotImplementedError) as e:
+    except Exception as e:  # (each format's reader has its own error: BLFParseError, ValueError, ...)
         raise IdentifyError(f"{path}: not a CAN log python-can reads ({e}; the extension picks the format: .log candump, .blf, .asc)") from None
     try:
         for msg in reader:
@@ -151,14 +154,22 @@ def records(log: Log, rate: float, strain_signals: list[str]) -> list[Record]:
         k0 = int(round((t_a - PRE_S) * rate))
         n = int(round(t_end * rate)) - k0 + 1
         u = _on_grid(tq, "TorqueCmd", k0, n, rate)
-        u = np.where(np.isnan(u), 0.0, u)  # (a missing command: the drive's watchdog holds none)
         mf, ss, ta = log.series["MotorFeedback"], log.series["StrainSample"], log.series["TipAccel"]
         y = {"theta": _on_grid(mf, "EncoderAngle", k0, n, rate), "thetadot": _on_grid(mf, "HubVelocity", k0, n, rate),
              "accel": _on_grid(ta, "TipAcceleration", k0, n, rate)}
         for j, sig in enumerate(strain_signals):
             y[f"strain{j}"] = _on_grid(ss, sig, k0, n, rate)
         start = int(round(t_a * rate)) - k0
-        out.append(Record(spec.kind, spec, k0 / rate, u, y, start, int(round(t_b * rate)) - k0 + 1))
+        stop = int(round(t_b * rate)) - k0 + 1
+        gaps = {name: int(np.isnan(v[start:stop]).sum()) for name, v in (("TorqueCmd", u), *y.items())}
+        worst = max(gaps, key=gaps.get)
+        if gaps[worst] > MAX_MISSING * (stop - start):  # (frames the E2E checks dropped, or a log with holes)
+            raise IdentifyError(f"{log.path}: the {spec.kind} experiment at {t_a:.3f} s misses {gaps[worst]} of its {stop - start} "
+                                f"{worst} samples ({log.dropped} frames of the log dropped by the E2E checks): record it again")
+        # A command frame that is missing was not received by the drive either: it holds the last one.
+        last = np.maximum.accumulate(np.where(np.isnan(u), -1, np.arange(n)))
+        u = np.where(last >= 0, u[np.maximum(last, 0)], 0.0)  # (before the first command: none)
+        out.append(Record(spec.kind, spec, k0 / rate, u, y, start, stop))
     return out
 
 

@@ -395,9 +395,25 @@ def validate(rig: Rig) -> Rig:
     nu = len(rig.identification.neutral_axis_m_uncertainty)
     if nu not in (0, len(rig.strain_gauges)):
         raise RigFileError(f"{s} [identification]: neutral_axis_m_uncertainty has {nu} values for {len(rig.strain_gauges)} strain gauges")
+    check_uncertainties(rig)
     check_hub(rig)
     check_run_length(rig)
     return rig
+
+
+def check_uncertainties(rig: Rig) -> None:
+    """Each stated uncertainty leaves its value's lower corner a plant (tune runs the box's corners):
+    smaller than a value that must stay positive, at most one that may be zero."""
+    idf, s = rig.identification, rig.source
+    pairs = [(f"[plant] {k}", getattr(rig.plant, k), idf.plant_uncertainty(k), k == "damping_ratio")
+             for k in ("flexural_rigidity_nm2", "linear_density_kg_per_m", "tip_mass_kg", "hub_inertia_kgm2", "damping_ratio")]
+    pairs.append(("[hub] viscous_friction_nms_per_rad", rig.hub.viscous_friction_nms_per_rad, idf.viscous_friction_nms_per_rad_uncertainty, True))
+    pairs += [(f"[[strain_gauges]][{i}] neutral_axis_m", g.neutral_axis_m, u, False)
+              for i, (g, u) in enumerate(zip(rig.strain_gauges, idf.neutral_axis_m_uncertainty))]
+    for what, v, u, zero_ok in pairs:
+        if u and not (u <= v if zero_ok else u < v):
+            raise RigFileError(f"{s} [identification]: the uncertainty {u!r} of {what} = {v!r} must be {'at most' if zero_ok else 'smaller than'} "
+                               "the value (the lower corner of the box tune runs must be a plant)")
 
 
 def check_hub(rig: Rig) -> None:

@@ -116,15 +116,32 @@ def dask_client(address: str):
     """A client of the Dask scheduler at address, connected now (within DASK_CONNECT_S)."""
     if importlib.util.find_spec("distributed") is None:
         raise SweepError("--dask needs dask's distributed scheduler: pip install 'flexrig[dask]'")
+    if not isinstance(address, str) or not address.strip():
+        raise SweepError("--dask needs a scheduler's address, e.g. tcp://127.0.0.1:8786, got an empty one")
     import logging
+    import threading
 
     from dask.distributed import Client
 
     logging.getLogger("distributed").setLevel(logging.CRITICAL)  # the failure is said once, below
-    try:
-        return Client(address, timeout=DASK_CONNECT_S)
-    except (OSError, ValueError, TypeError, TimeoutError) as e:
-        raise SweepError(f"--dask {address}: cannot connect to a Dask scheduler there within {DASK_CONNECT_S:g} s ({type(e).__name__}: {e})") from None
+    got: dict = {}
+
+    def connect():
+        try:
+            got["client"] = Client(address, timeout=DASK_CONNECT_S)
+        except BaseException as e:  # (whatever the handshake meets: a peer that is not a scheduler can make it allocate absurdly)
+            got["error"] = e
+
+    # Client's own timeout does not cover a peer that accepts the connection and never answers the
+    # handshake: the wait has its own deadline, and the connecting thread is left to the exit.
+    t = threading.Thread(target=connect, name="dask-connect", daemon=True)
+    t.start()
+    t.join(DASK_CONNECT_S + 2.0)
+    if "client" in got:
+        return got["client"]
+    e = got.get("error")
+    why = f"{type(e).__name__}: {e}"[:200] if e is not None else "no answer to the handshake"
+    raise SweepError(f"--dask {address}: cannot connect to a Dask scheduler there within {DASK_CONNECT_S:g} s ({why})")
 
 
 def _run_chunk(args):

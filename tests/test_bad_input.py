@@ -91,6 +91,22 @@ ROWS = [
     (["sweep", "--kf", "1:2:0", "--out", "{tmp}/w"], None, "N a whole number >= 1"),
     (["sweep", "--kf", "100:900", "--out", "{tmp}/w"], None, "needs --random N"),
     (["sweep", "--dask", "no-port-here", "--out", "{tmp}/w"], None, "cannot connect to a Dask scheduler"),
+    (["sweep", "--dask", "", "--out", "{tmp}/w"], None, "--dask needs a scheduler's address"),
+    (["tune", "--dask", "", "--out", "{tmp}/w"], None, "--dask needs a scheduler's address"),
+    # ---- experiments: the firmware's own rule, checked before anything is sent or run ---------------
+    (["ctl", "experiment", "chirp", "--f-low", "20", "--f-high", "5", *CTL], None, "the band must have 0 <= f_low < f_high"),
+    (["ctl", "experiment", "chirp", "--amplitude", "2", "--torque-envelope", "1", *CTL], None, "exceeds the torque envelope"),
+    (["ctl", "experiment", "step", "--duration", "0", *CTL], None, "duration must be > 0 s"),
+    (["ctl", "experiment", "step", "--f-low", "3", *CTL], None, "go with chirp and release, not with step"),
+    (["ctl", "experiment", "chirp", "--torque-envelope", "20", "--rig", str(EXAMPLES / "rig.toml"), *CTL], None,
+     "must be in (0, torque_limit_nm = 10] N m"),
+    (["sim", "--experiment", "step:amplitude=0.1,amplitude=0.2", "--out", "{tmp}/w"], None, "amplitude is given twice"),
+    (["sim", "--experiment", "release:f_high=0", "--out", "{tmp}/w"], None, "f_high 0 Hz must be in (0, 250) Hz"),
+    (["sim", "--experiment", "chirp:amplitude=2,torque=1", "--out", "{tmp}/w"], None, "exceeds the torque envelope"),
+    # ---- identify and tune: logs and identified rig files -------------------------------------------
+    (["identify", "{tmp}", "--out", "{tmp}/w"], None, "is a folder, not a log file"),
+    (["tune", "--rig", "{rig}", "--out", "{tmp}/w"], "[identification]\nflexural_rigidity_nm2_uncertainty = 3.0\n",
+     "must be smaller than the value"),
     # ---- output paths, checked before any work ---------------------------------------------
     (["sim", "--out", "{file}/sub"], None, "--out {file}/sub: cannot write a folder there"),
     (["sim", "--out", "{file}"], None, "is a file, not a folder"),

@@ -138,6 +138,7 @@ def test_a_log_of_a_regulation_run_is_refused_naming_both_experiments(tmp_path, 
     (b"this is not a candump line\n", "garbage.log", "not a CAN log python-can reads"),
     (b"\x00\x01\x02", "frames.xyz", "not a CAN log python-can reads"),
     (b"", "empty.log", "holds no CAN frames"),
+    (bytes(range(256)) * 20, "garbage.blf", "not a CAN log python-can reads"),  # (the BLF reader's own error)
     (b"(0.000000) can0 123#00\n", "foreign.log", "has no TorqueCommand, MotorFeedback, StrainSample, TipAccel frames"),
 ])
 def test_bad_input_is_one_line_exit_2(tmp_path, capsys, content, name, needle):
@@ -188,3 +189,22 @@ def test_a_start_with_coulomb_friction_is_refused_in_one_line(lab, tmp_path, cap
     assert main(["identify", str(d / "can.log"), "--rig", str(tmp_path / "start.toml"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "coulomb_friction_nm" in err and "linear effects only" in err, err
+
+
+def test_a_record_with_frames_lost_to_corruption_is_refused_not_fitted(lab, tmp_path, capsys):
+    """Frames the E2E checks drop leave holes in a record: beyond MAX_MISSING of a signal's
+    samples the record is refused with the count, never fitted as if the torque had been zero."""
+    d, _ = lab
+    lines = (d / "can.log").read_text().splitlines()
+    t_end = float(lines[-1].split()[0][1:-1])
+    bad = []
+    for i, line in enumerate(lines):  # every 20th frame of the last two seconds (the release): all 0xFF, the CRC fails
+        stamp, channel, frame, *flags = line.split()
+        if i % 20 == 0 and float(stamp[1:-1]) > t_end - 2.0:
+            ident, _, data = frame.partition("#")
+            line = " ".join([stamp, channel, f"{ident}#{'FF' * (len(data) // 2)}", *flags])
+        bad.append(line)
+    (tmp_path / "corrupt.log").write_text("\n".join(bad) + "\n")
+    assert main(["identify", str(tmp_path / "corrupt.log"), "--rig", str(d / "start.toml"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "the release experiment" in err and "dropped by the E2E checks): record it again" in err, err
