@@ -244,13 +244,14 @@ def cmd_sim(a) -> int:
 
 def cmd_sim_experiments(a, rig) -> int:
     """`flexrig sim --experiment ...`: the identification experiments on the CAN rig, logged."""
-    from .experiments import parse_experiment, run_experiments
+    from .experiments import check_requests, parse_experiment, run_experiments
     from .outputs import output_dir, writing
 
     if a.direct or a.fault or a.engine not in ("auto",):
         raise UsageError("--experiment runs on the CAN rig with the Python firmware (the C firmware refuses experiments): "
                          "leave out --direct, --fault and --engine")
     specs = [s for text in a.experiment for s in parse_experiment(text)]
+    check_requests(rig, specs)
     out = output_dir(a.out or fresh_out_dir(), "--out")
     run = run_experiments(rig, specs, out / "can.log")
     summ = {"experiments": run.experiments, "final_state": run.final_state, "wall_s": round(run.wall_s, 3), "log": str(out / "can.log")}
@@ -449,8 +450,13 @@ def cmd_ctl_experiment(a) -> int:
     d = DEFAULTS[a.value]
     given = {"amplitude": a.amplitude, "torque_envelope_nm": a.torque_envelope, "angle_envelope_rad": a.angle_envelope,
              "duration_s": a.exp_duration, "f_low_hz": a.f_low, "f_high_hz": a.f_high}
+    if a.value == "step" and (a.f_low is not None or a.f_high is not None):
+        raise UsageError("--f-low and --f-high go with chirp and release, not with step")
     spec = ExperimentSpec(a.value, **{k: d[k] if v is None else v for k, v in given.items()})
     rig = load_rig(a.rig) if a.rig else None
+    why = spec.request_problem(rig.firmware.limits if rig else None, rig.run.rate_hz if rig else None)
+    if why:  # the firmware's own rule, before anything is sent (the hub's angle is checked below, with --rig)
+        raise UsageError(why)
     codec = Codec()
     for sig, v in experiment_values(codec, spec).items():
         codec.check_range(EXPERIMENT_MESSAGE, sig, v)
@@ -519,15 +525,22 @@ def cmd_sweep(a) -> int:
     import time as _t
 
     from .outputs import output_dir, writing
-    from .sweep import AXES, build_cases, check_durations, check_format, dask_client, plot, run_cases, write_table
+    from .sweep import AXES, build_cases, check_durations, check_format, dask_client, plot, rig_case, run_cases, write_table
 
+    rig = None
+    if a.rig is not None:
+        from .rigfile import load_rig
+
+        rig = load_rig(a.rig)
+    a.model = a.model or (rig.model.kind if rig else "amm")
+    a.modes = a.modes if a.modes is not None else (rig.model.modes if rig else 4)
     check_model(a.model, a.modes, None)
     specs = {k: getattr(a, k) for k in AXES if getattr(a, k, None) is not None}
-    cases, rows = build_cases(specs, a.random, a.seed)
+    cases, rows = build_cases(specs, a.random, a.seed, base=rig_case(rig) if rig else None)
     check_durations(cases, a.duration)
     check_format(a.format)
     out = output_dir(a.out, "--out")
-    client = dask_client(a.dask) if a.dask else None  # connects now: an unreachable scheduler fails before any work
+    client = dask_client(a.dask) if a.dask is not None else None  # connects now: an unreachable scheduler fails before any work
     try:
         t0 = _t.perf_counter()
         results = run_cases(cases, a.duration, a.model, a.modes, a.workers, client=client, progress=None if a.json else progress_bar())
@@ -570,7 +583,7 @@ def cmd_identify(a) -> int:
             **{p.key: {"value": float(f"{v:.6g}"), "uncertainty": float(f"{3 * s:.3g}")} for p, v, s in zip(fit.params, fit.values, fit.std)},
             "wall_s": round(wall, 3), "rig_file": str(out / "identified.toml"), "report": str(out / "report.md")}
     print(json.dumps(summ) if a.json else "\n".join(f"{k:38s} {v}" for k, v in summ.items()))
-    return 0
+    return 0 if fit.explains else 1  # (the outputs are written: the report shows what did not fit)
 
 
 def cmd_tune(a) -> int:
@@ -594,7 +607,7 @@ def cmd_tune(a) -> int:
                              f"{name} must be in [{lo:g}, {hi:g}], got {v!r}")
     lim = Limits(a.max_overshoot, a.torque_fraction, a.min_margin, a.spread)
     out = output_dir(a.out, "--out")
-    client = dask_client(a.dask) if a.dask else None
+    client = dask_client(a.dask) if a.dask is not None else None
     try:
         res = tune(rig, lim, lambda cases: run_cases(cases, lim.duration_s, rig.model.kind, rig.model.modes, a.workers, client=client))
     finally:
@@ -739,8 +752,10 @@ def build_parser() -> Parser:
     w.add_argument("--random", type=integer, help="draw this many random cases from the LO:HI ranges")
     w.add_argument("--seed", type=count(0, 2**31), default=0)
     w.add_argument("--duration", type=positive_float, default=10.0, help="simulated seconds per case")
-    w.add_argument("--model", choices=["amm", "fem"], default="amm")
-    w.add_argument("--modes", type=integer, default=4, help="assumed modes (default 4)")
+    w.add_argument("--rig", help="rig file: the base case (plant, gains, channels, setpoint, rate, torque limit, model and its [hub]: "
+                   "any hub effect on runs the cases on the firmware object); default: the paper's kf = 500 case")
+    w.add_argument("--model", choices=["amm", "fem"], help="default amm (the rig file's with --rig)")
+    w.add_argument("--modes", type=integer, help="assumed modes (default 4; the rig file's with --rig)")
     w.add_argument("--workers", type=count(1, 256), default=2, help="local processes (default 2)")
     w.add_argument("--dask", metavar="ADDRESS", help="send chunks to this Dask scheduler, e.g. tcp://127.0.0.1:8786")
     w.add_argument("--format", choices=["csv", "parquet"], default="csv")

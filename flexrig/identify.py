@@ -16,10 +16,13 @@ experiments (firmware_model/experiment.py), fitted through the project's plant m
    s^2 (J^T J)^-1 with s^2 the weighted residual variance.  The stated uncertainty is three
    standard deviations.
 
-Extending the fit (issue 21's hub friction, Coulomb and viscous): append entries to
-fitted_parameters() whose
-`put` writes the new rig-file keys, and let `simulate` step the hub's nonlinear model; the
-covariance and the report take any number of entries."""
+The hub (issue 21): with the rig file's [hub] viscous friction set (a nonzero start), it is fitted
+too ([hub].viscous_friction_nms_per_rad); a hub with linear effects only (viscous friction, the
+motor's inertia, the current loop, the torque's resolution and slew) is simulated exactly by its
+own matrices (sim_plant.hub.linear_arrays, the drive's command by drive_command).  Coulomb friction,
+cogging and backlash are not fitted: the nonlinear HubPlant steps about 120 us per tick in Python,
+and the fit's hundreds of simulations of 10^4-tick records would take minutes; a start with any of
+them on is refused in one line (set them to 0 for the fit)."""
 from __future__ import annotations
 
 import math
@@ -60,6 +63,7 @@ class Log:
 
 
 NEEDED = ("TorqueCommand", "MotorFeedback", "StrainSample", "TipAccel")
+MAX_MISSING = 0.01  # a record missing more of any signal's samples than this is refused, not fitted
 
 
 def read_log(path: Path, codec) -> Log:
@@ -69,6 +73,8 @@ def read_log(path: Path, codec) -> Log:
     from hal.codec import Drop, E2EReceiver
     from hal.firmware_io import EXPERIMENT_MESSAGE, experiment_kinds, experiment_spec
 
+    if path.is_dir():
+        raise IdentifyError(f"{path}: is a folder, not a log file")
     if not path.is_file():
         raise IdentifyError(f"{path}: no such log file")
     rx = E2EReceiver(codec, None)
@@ -78,7 +84,7 @@ def read_log(path: Path, codec) -> Log:
     n = 0
     try:
         reader = can.LogReader(str(path))
-    except (ValueError, ImportError, NotImplementedError) as e:
+    except Exception as e:  # (each format's reader has its own error: BLFParseError, ValueError, ...)
         raise IdentifyError(f"{path}: not a CAN log python-can reads ({e}; the extension picks the format: .log candump, .blf, .asc)") from None
     try:
         for msg in reader:
@@ -148,14 +154,22 @@ def records(log: Log, rate: float, strain_signals: list[str]) -> list[Record]:
         k0 = int(round((t_a - PRE_S) * rate))
         n = int(round(t_end * rate)) - k0 + 1
         u = _on_grid(tq, "TorqueCmd", k0, n, rate)
-        u = np.where(np.isnan(u), 0.0, u)  # (a missing command: the drive's watchdog holds none)
         mf, ss, ta = log.series["MotorFeedback"], log.series["StrainSample"], log.series["TipAccel"]
         y = {"theta": _on_grid(mf, "EncoderAngle", k0, n, rate), "thetadot": _on_grid(mf, "HubVelocity", k0, n, rate),
              "accel": _on_grid(ta, "TipAcceleration", k0, n, rate)}
         for j, sig in enumerate(strain_signals):
             y[f"strain{j}"] = _on_grid(ss, sig, k0, n, rate)
         start = int(round(t_a * rate)) - k0
-        out.append(Record(spec.kind, spec, k0 / rate, u, y, start, int(round(t_b * rate)) - k0 + 1))
+        stop = int(round(t_b * rate)) - k0 + 1
+        gaps = {name: int(np.isnan(v[start:stop]).sum()) for name, v in (("TorqueCmd", u), *y.items())}
+        worst = max(gaps, key=gaps.get)
+        if gaps[worst] > MAX_MISSING * (stop - start):  # (frames the E2E checks dropped, or a log with holes)
+            raise IdentifyError(f"{log.path}: the {spec.kind} experiment at {t_a:.3f} s misses {gaps[worst]} of its {stop - start} "
+                                f"{worst} samples ({log.dropped} frames of the log dropped by the E2E checks): record it again")
+        # A command frame that is missing was not received by the drive either: it holds the last one.
+        last = np.maximum.accumulate(np.where(np.isnan(u), -1, np.arange(n)))
+        u = np.where(last >= 0, u[np.maximum(last, 0)], 0.0)  # (before the first command: none)
+        out.append(Record(spec.kind, spec, k0 / rate, u, y, start, stop))
     return out
 
 
@@ -260,11 +274,31 @@ def _gauge(i: int) -> Fitted:
     return Fitted(f"strain_gauges[{i}].neutral_axis_m", "m", lambda rig: rig.strain_gauges[i].neutral_axis_m, put)
 
 
+def _hub(name: str, unit: str) -> Fitted:
+    return Fitted(f"hub.{name}", unit, lambda rig: getattr(rig.hub, name),
+                  lambda rig, v: replace(rig, hub=replace(rig.hub, **{name: v})))
+
+
+HUB_FITTED = (("viscous_friction_nms_per_rad", "N m s/rad"),)  # fitted when the rig file's start is nonzero
+HUB_UNMODELLED = ("coulomb_friction_nm", "static_friction_nm", "backlash_rad")  # (and cogging): nonlinear, not simulated by the fit
+
+
 def fitted_parameters(rig) -> list[Fitted]:
-    """The parameter vector: the plant's, then each gauge's gain (c: strain = c y'')."""
+    """The parameter vector: the plant's, then each gauge's gain (c: strain = c y''), then the
+    hub's viscous friction when the rig file starts it nonzero."""
     out = [_plant("flexural_rigidity_nm2", "N m^2"), _plant("linear_density_kg_per_m", "kg/m"), _plant("tip_mass_kg", "kg"),
            _plant("hub_inertia_kgm2", "kg m^2"), _plant("damping_ratio", "")]
-    return out + [_gauge(i) for i in range(len(rig.strain_gauges))]
+    hub = [_hub(k, u) for k, u in HUB_FITTED if getattr(rig.hub, k) > 0]
+    return out + [_gauge(i) for i in range(len(rig.strain_gauges))] + hub
+
+
+def check_hub(rig) -> None:
+    """The fit simulates the hub's linear effects only: a start with Coulomb friction, cogging or
+    backlash on is refused (one line)."""
+    on = [k for k in HUB_UNMODELLED if getattr(rig.hub, k)] + (["cogging_amplitudes_nm"] if any(rig.hub.cogging_amplitudes_nm) else [])
+    if on:
+        raise IdentifyError(f"{rig.source} [hub]: identify simulates the hub's linear effects only (viscous friction, motor inertia, "
+                            f"current loop, torque resolution and slew); set {', '.join(on)} to 0 for the fit")
 
 
 try:
@@ -323,7 +357,22 @@ def simulate(rig, u: np.ndarray, channels: list[str]):
 
     model = make_model(rig)
     n = model.n_dof
-    Ad, Bd = model.zoh(1.0 / rig.run.rate_hz)
+    dt = 1.0 / rig.run.rate_hz
+    hub = rig.hub
+    if hub.ideal:
+        Ad, Bd = model.zoh(dt)
+        net = None
+    else:  # the hub's linear effects: its exact step on [x, (the drive's lagged torque)] with the held command
+        from sim_plant.hub import drive_command, linear_arrays
+
+        AB, net = linear_arrays(model, hub, dt)
+        Ad, Bd = np.ascontiguousarray(AB[:, :-1]), np.ascontiguousarray(AB[:, -1])
+        if hub.torque_quantum_nm or hub.torque_slew_nm_per_s:
+            cmd, prev = np.empty(len(u)), 0.0
+            for k, tk in enumerate(u):
+                cmd[k] = prev = drive_command(float(tk), prev, hub.torque_quantum_nm, hub.torque_slew_nm_per_s, dt)
+            u = cmd
+    ns = Ad.shape[0]  # 2n, plus the lagged torque with a current loop
     rows, ds = [], []
     for ch in channels:
         if ch == "theta":
@@ -342,13 +391,17 @@ def simulate(rig, u: np.ndarray, channels: list[str]):
             m = model.output("strain", g.location_m)
             rows.append(m.C * g.neutral_axis_m * 1e6), ds.append(m.d * g.neutral_axis_m * 1e6)
     C, d = np.array(rows), np.array(ds)
+    if ns > 2 * n:
+        C = np.hstack([C, np.zeros((len(rows), ns - 2 * n))])
+    if net is not None:  # a feedthrough multiplies the net hub torque (friction and the lag included), not the command
+        C, d = C + d[:, None] * net[None, :-1], d * net[-1]
     if _LSIM is not None:
         return _LSIM(Ad, Bd, C, d, np.ascontiguousarray(u, dtype=float))
     from scipy.signal import dlsim
 
     N = len(u)
     _, Y, _ = dlsim((Ad, Bd[:, None], C, d[:, None], 1.0 / rig.run.rate_hz), u)
-    F = np.zeros((N, len(channels), 2 * n))
+    F = np.zeros((N, len(channels), ns))
     P = C.copy()
     for k in range(N):
         F[k] = P
@@ -521,6 +574,7 @@ class Identified:
 def identify(log_path: Path, rig) -> Identified:
     if rig.driver.profile != "flexrig":
         raise IdentifyError(f"identify reads the flexrig driver's frames; this rig's driver is {rig.driver.profile}")
+    check_hub(rig)
     codec = rig.codec()
     log = read_log(log_path, codec)
     rate = rig.run.rate_hz
@@ -593,6 +647,7 @@ def identified_toml(idf: Identified, rig, log_path: Path) -> str:
     data = read_rig_file(Path(rig.source)) if rig.source != "<defaults>" else {}
     fit = idf.fit
     plant = dict(data.get("plant", {}))
+    hub = dict(data.get("hub", {}))
     gauges = [dict(g) for g in data.get("strain_gauges", [{}] * len(rig.strain_gauges))]
     for g, cfg in zip(gauges, rig.strain_gauges):
         g.setdefault("location_m", cfg.location_m)
@@ -604,6 +659,10 @@ def identified_toml(idf: Identified, rig, log_path: Path) -> str:
             plant[name] = float(f"{v:.6g}")
             comments[f"plant.{name}"] = f"+- {K_SIGMA * s:.3g} {p.unit}".rstrip()
             unc[f"{name}_uncertainty"] = float(f"{K_SIGMA * s:.4g}")
+        elif p.key.startswith("hub."):
+            hub[name] = float(f"{v:.6g}")
+            comments[f"hub.{name}"] = f"+- {K_SIGMA * s:.3g} {p.unit}"
+            unc[f"{name}_uncertainty"] = float(f"{K_SIGMA * s:.4g}")
         else:
             i = int(p.key.split("[")[1].split("]")[0])
             gauges[i]["neutral_axis_m"] = float(f"{v:.6g}")
@@ -611,6 +670,8 @@ def identified_toml(idf: Identified, rig, log_path: Path) -> str:
     out = dict(data)
     out["plant"] = {"length_m": plant.pop("length_m"), **plant}
     out["strain_gauges"] = gauges
+    if hub:
+        out["hub"] = hub
     gi = [i for i, p in enumerate(fit.params) if p.key.startswith("strain_gauges")]
     out["identification"] = {
         "log": str(log_path),

@@ -16,7 +16,6 @@ import numpy as np
 
 from firmware_model import Channel
 from firmware_model.errors import ConfigurationError
-from sim_plant import BeamParams
 from sim_plant.sweep import Case, run_batch
 
 # option name -> (where it goes, field)
@@ -60,7 +59,17 @@ def parse_spec(name: str, text: str, random: bool) -> tuple[str, tuple[float, ..
     raise SweepError(f"--{name.replace('_', '-')} {text!r}: expected a number, LO:HI:N (N a whole number >= 1) or LO:HI")
 
 
-def build_cases(specs: dict[str, str], random_n: int | None, seed: int = 0) -> tuple[list[Case], list[dict]]:
+def rig_case(rig) -> Case:
+    """The case a rig file states: its plant, gains and channels, setpoint, rate, torque limit and
+    its [hub] (any hub effect on: the cases run on the firmware object, sim_plant.sweep.run_batch)."""
+    fw = rig.firmware
+    return Case(params=rig.plant, kp=fw.gains.kp_nm_per_rad, kv=fw.gains.kv_nms_per_rad, channels=tuple(fw.gains.channels),
+                theta_f=fw.theta_f_rad, rate_hz=rig.run.rate_hz, torque_limit=fw.limits.torque_limit_nm, hub=rig.hub)
+
+
+def build_cases(specs: dict[str, str], random_n: int | None, seed: int = 0, base: Case | None = None) -> tuple[list[Case], list[dict]]:
+    """The cases: `base` (the paper's kf = 500 case by default; `rig_case` for --rig) with the
+    options' values; the channel options set its first channel."""
     parsed = {k: parse_spec(k, v, random_n is not None) for k, v in specs.items()}
     if random_n is not None:
         if not 1 <= random_n <= MAX_CASES:
@@ -82,8 +91,8 @@ def build_cases(specs: dict[str, str], random_n: int | None, seed: int = 0) -> t
         for k, v in row.items():
             where, fld = AXES[k]
             {"case": case, "channel": chan, "plant": plant}[where][fld] = v
-        c = Case(seed=seed + i)
-        c = replace(c, params=replace(BeamParams(), **plant), channels=(replace(Channel(), **chan),), **case)
+        b = base if base is not None else Case()
+        c = replace(b, seed=seed + i, params=replace(b.params, **plant), channels=(replace(b.channels[0], **chan),) + tuple(b.channels[1:]), **case)
         cases.append(c)
     return cases, rows
 
@@ -107,15 +116,32 @@ def dask_client(address: str):
     """A client of the Dask scheduler at address, connected now (within DASK_CONNECT_S)."""
     if importlib.util.find_spec("distributed") is None:
         raise SweepError("--dask needs dask's distributed scheduler: pip install 'flexrig[dask]'")
+    if not isinstance(address, str) or not address.strip():
+        raise SweepError("--dask needs a scheduler's address, e.g. tcp://127.0.0.1:8786, got an empty one")
     import logging
+    import threading
 
     from dask.distributed import Client
 
     logging.getLogger("distributed").setLevel(logging.CRITICAL)  # the failure is said once, below
-    try:
-        return Client(address, timeout=DASK_CONNECT_S)
-    except (OSError, ValueError, TypeError, TimeoutError) as e:
-        raise SweepError(f"--dask {address}: cannot connect to a Dask scheduler there within {DASK_CONNECT_S:g} s ({type(e).__name__}: {e})") from None
+    got: dict = {}
+
+    def connect():
+        try:
+            got["client"] = Client(address, timeout=DASK_CONNECT_S)
+        except BaseException as e:  # (whatever the handshake meets: a peer that is not a scheduler can make it allocate absurdly)
+            got["error"] = e
+
+    # Client's own timeout does not cover a peer that accepts the connection and never answers the
+    # handshake: the wait has its own deadline, and the connecting thread is left to the exit.
+    t = threading.Thread(target=connect, name="dask-connect", daemon=True)
+    t.start()
+    t.join(DASK_CONNECT_S + 2.0)
+    if "client" in got:
+        return got["client"]
+    e = got.get("error")
+    why = f"{type(e).__name__}: {e}"[:200] if e is not None else "no answer to the handshake"
+    raise SweepError(f"--dask {address}: cannot connect to a Dask scheduler there within {DASK_CONNECT_S:g} s ({why})")
 
 
 def _run_chunk(args):

@@ -138,6 +138,7 @@ def test_a_log_of_a_regulation_run_is_refused_naming_both_experiments(tmp_path, 
     (b"this is not a candump line\n", "garbage.log", "not a CAN log python-can reads"),
     (b"\x00\x01\x02", "frames.xyz", "not a CAN log python-can reads"),
     (b"", "empty.log", "holds no CAN frames"),
+    (bytes(range(256)) * 20, "garbage.blf", "not a CAN log python-can reads"),  # (the BLF reader's own error)
     (b"(0.000000) can0 123#00\n", "foreign.log", "has no TorqueCommand, MotorFeedback, StrainSample, TipAccel frames"),
 ])
 def test_bad_input_is_one_line_exit_2(tmp_path, capsys, content, name, needle):
@@ -159,3 +160,51 @@ def test_a_start_far_off_still_finds_the_plant(lab, tmp_path, capsys):
     assert summ["chi2"] < 4
     for p in fitted_parameters(truth):
         assert abs(summ[p.key]["value"] - p.get(truth)) <= summ[p.key]["uncertainty"], p.key
+
+
+# issue 21: the hub's viscous friction (a bearing and gear's, not the paper's ideal hub) is fitted
+# when the rig file starts it nonzero; the start here is 50 % high
+def test_the_hubs_viscous_friction_is_fitted_within_its_stated_uncertainty(tmp_path, capsys):
+    (tmp_path / "truth.toml").write_text(TRUTH + "\n[hub]\nviscous_friction_nms_per_rad = 0.03\n")
+    (tmp_path / "start.toml").write_text(START + "\n[hub]\nviscous_friction_nms_per_rad = 0.045\n")
+    truth, start = load_rig(tmp_path / "truth.toml"), load_rig(tmp_path / "start.toml")
+    assert [p.key for p in fitted_parameters(start)][-1] == "hub.viscous_friction_nms_per_rad"
+    assert "hub.viscous_friction_nms_per_rad" not in [p.key for p in fitted_parameters(load_rig(None))]  # (the ideal hub: not fitted)
+    specs = parse_experiment("step:duration=1.5") + parse_experiment("chirp:duration=3") + parse_experiment("release:duration=3")
+    run_experiments(truth, specs, tmp_path / "can.log")
+    assert main(["identify", str(tmp_path / "can.log"), "--rig", str(tmp_path / "start.toml"), "--out", str(tmp_path / "o"), "--json"]) == 0
+    summ = json.loads(capsys.readouterr().out)
+    got = summ["hub.viscous_friction_nms_per_rad"]
+    assert abs(got["value"] - 0.03) <= got["uncertainty"] < 0.3 * 0.03, got
+    for p in fitted_parameters(truth):
+        assert abs(summ[p.key]["value"] - p.get(truth)) <= summ[p.key]["uncertainty"], (p.key, summ[p.key], p.get(truth))
+    rig = load_rig(tmp_path / "o" / "identified.toml")
+    assert rig.hub.viscous_friction_nms_per_rad == pytest.approx(got["value"], rel=1e-5)
+    assert rig.identification.viscous_friction_nms_per_rad_uncertainty == pytest.approx(got["uncertainty"], rel=1e-2)
+
+
+def test_a_start_with_coulomb_friction_is_refused_in_one_line(lab, tmp_path, capsys):
+    d, _ = lab
+    (tmp_path / "start.toml").write_text(START + "\n[hub]\ncoulomb_friction_nm = 0.05\nviscous_friction_nms_per_rad = 0.02\n")
+    assert main(["identify", str(d / "can.log"), "--rig", str(tmp_path / "start.toml"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "coulomb_friction_nm" in err and "linear effects only" in err, err
+
+
+def test_a_record_with_frames_lost_to_corruption_is_refused_not_fitted(lab, tmp_path, capsys):
+    """Frames the E2E checks drop leave holes in a record: beyond MAX_MISSING of a signal's
+    samples the record is refused with the count, never fitted as if the torque had been zero."""
+    d, _ = lab
+    lines = (d / "can.log").read_text().splitlines()
+    t_end = float(lines[-1].split()[0][1:-1])
+    bad = []
+    for i, line in enumerate(lines):  # every 20th frame of the last two seconds (the release): all 0xFF, the CRC fails
+        stamp, channel, frame, *flags = line.split()
+        if i % 20 == 0 and float(stamp[1:-1]) > t_end - 2.0:
+            ident, _, data = frame.partition("#")
+            line = " ".join([stamp, channel, f"{ident}#{'FF' * (len(data) // 2)}", *flags])
+        bad.append(line)
+    (tmp_path / "corrupt.log").write_text("\n".join(bad) + "\n")
+    assert main(["identify", str(tmp_path / "corrupt.log"), "--rig", str(d / "start.toml"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "the release experiment" in err and "dropped by the E2E checks): record it again" in err, err
