@@ -395,3 +395,15 @@ def test_an_interrupted_paper_study_leaves_no_worker_behind(tmp_path, sig, to_gr
     # The pool is terminated and joined before the parent exits: nothing is left running, even for a moment.
     _, alive = psutil.wait_procs(workers, timeout=1)
     assert alive == []
+
+
+def test_a_dask_address_where_nothing_answers_the_handshake_is_one_line(tmp_path, capsys):
+    """A peer that accepts the connection and never speaks (the kernel accepts into the backlog of a
+    socket nobody reads): refused within the connect time, not a hang."""
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen(8)
+        address = f"tcp://127.0.0.1:{silent.getsockname()[1]}"
+        assert main(["sweep", "--dask", address, "--kf", "500", "--out", str(tmp_path / "w")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "cannot connect to a Dask scheduler there within 5 s" in err, err
