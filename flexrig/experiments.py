@@ -21,7 +21,7 @@ from hal.lockstep_bus import LockstepBus
 
 from .errors import UsageError
 from .rigfile import Rig
-from .simrun import Lockstep, SendOnlyPort, make_firmware, make_rig, rig_node
+from .simrun import Lockstep, SendOnlyPort, close_run, make_firmware, make_rig, rig_node
 
 # kind -> the request's values (amplitude: rad for a step, N m otherwise).  The envelopes are the
 # experiment's own bounds, inside the rig's limits (the firmware refuses wider ones).
@@ -146,10 +146,5 @@ def run_experiments(rig: Rig, specs: list[ExperimentSpec], log_path: Path | None
         out.wall_s = time.perf_counter() - t0
         out.final_state = fw.state.name
     finally:
-        for p in ports.values():
-            p.close()
-        for b in buses:
-            b.shutdown()
-        if logger is not None:
-            logger.stop()
+        close_run(ports, buses, logger)
     return out

@@ -240,12 +240,7 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
         if progress:
             progress(1.0)
     finally:
-        for p in ports.values():
-            p.close()
-        for b in buses:
-            b.shutdown()
-        if logger is not None:
-            logger.stop()
+        close_run(ports, buses, logger)
         if stream is not None:
             stream.close()
     return EmbeddedRun(fw, loop, node, ports, wall, observer, timeline, hist, regulation_start(fw, loop.period))
@@ -254,6 +249,16 @@ def run_embedded(rig: Rig, duration_s: float, log_path: Path | None = None, prog
 def regulation_ticks(fw: Firmware, loop: Loop) -> int:
     """Ticks run since regulation started (0 before)."""
     return 0 if fw.running_since is None else loop.stats.ticks - regulation_start(fw, loop.period)
+
+
+def close_run(ports: dict, buses: list, logger) -> None:
+    """A lockstep run's teardown: its ports, then its buses, then the CAN log."""
+    for p in ports.values():
+        p.close()
+    for b in buses:
+        b.shutdown()
+    if logger is not None:
+        logger.stop()
 
 
 def peak_rss_mb() -> float:

@@ -36,7 +36,7 @@ import numpy as np
 import scipy.linalg
 
 from .model import PlantModel
-from .params import ParameterError, check_positive
+from .params import ParameterError, check_positive, from_table
 from .zoh import ZohPlant
 
 ENCODER_SIDES = ("hub", "motor")
@@ -129,11 +129,7 @@ class HubConfig:
 
     @classmethod
     def from_mapping(cls, data: dict) -> "HubConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ParameterError(f"unknown hub key(s): {', '.join(unknown)} (known: {', '.join(sorted(known))})")
-        return cls(**data)
+        return from_table(cls, data, "hub key")
 
     @property
     def static_nm(self) -> float:

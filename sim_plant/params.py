@@ -38,6 +38,16 @@ def check_count(name: str, value: int, lo: int, hi: int | None = None, unit: str
         raise ParameterError(f"{name} must be an integer {span}{unit}, got {value!r}")
 
 
+def from_table(cls, data: dict, what: str):
+    """A frozen config dataclass from a table (a TOML table, a dict), its unknown keys rejected by
+    name: `what` names them in the sentence ("unknown hub key(s): ...")."""
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ParameterError(f"unknown {what}(s): {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+    return cls(**data)
+
+
 @dataclass(frozen=True)
 class BeamParams:
     """The single-link flexible arm of the paper (Section II); defaults are its Section IV values."""
@@ -62,11 +72,7 @@ class BeamParams:
     @classmethod
     def from_mapping(cls, data: dict) -> "BeamParams":
         """Build from a dict (e.g. a TOML table); unknown keys are rejected by name."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ParameterError(f"unknown plant parameter(s): {', '.join(unknown)} (known: {', '.join(sorted(known))})")
-        return cls(**data)
+        return from_table(cls, data, "plant parameter")
 
     @property
     def rigid_inertia_kgm2(self) -> float:
