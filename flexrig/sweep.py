@@ -14,7 +14,6 @@ from typing import Callable
 
 import numpy as np
 
-from firmware_model import Channel
 from firmware_model.errors import ConfigurationError
 from sim_plant.sweep import Case, run_batch
 
