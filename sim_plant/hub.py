@@ -35,21 +35,20 @@ from dataclasses import dataclass, fields
 import numpy as np
 import scipy.linalg
 
+from . import hub_kernel
+from .hub_kernel import FREE, MAX_EVENTS, STICK, drive_command  # noqa: F401 (MAX_EVENTS: HubPlant.capped counts ticks past it)
 from .model import PlantModel
 from .params import ParameterError, check_positive, from_table
 from .zoh import ZohPlant
 
 ENCODER_SIDES = ("hub", "motor")
 MAX_HARMONICS = 16
-MAX_EVENTS = 12  # switching events located per tick; beyond, the tick ends in its last mode (counted in HubPlant.capped)
 # Guards are checked this often (radians of the mode's fastest oscillation): a guard that leaves and
 # returns within one sub-step is the one switching event the stepping cannot see.
 SUBSTEP_RAD = math.pi / 8
-FREE, STICK = 2, 0  # friction modes besides slip +1 / -1
 # A guard switches its mode when it passes its boundary by this much (a hysteresis far below any
 # physical scale, far above round-off): an event's new mode never switches back on round-off.
 TOL_RAD, TOL_RAD_S, TOL_NM = 1e-12, 1e-12, 1e-11
-TAYLOR = 6  # the order of the polynomial an event is located on, inside a bracket with ||F h|| <= 0.01
 
 
 def _bounded(name: str, value, unit: str, hi: float, allow_zero: bool = True) -> None:
@@ -177,19 +176,6 @@ EFFECTS = {
 }
 
 
-def drive_command(tau: float, prev: float, quantum_nm: float, slew_nm_per_s: float, dt: float) -> float:
-    """The drive's torque command: its resolution (to the nearest step, halves to even), then its
-    slew limit from the previous one (a physical rate, not a clip of input).  Plain scalar code:
-    HubPlant runs it, the compiled direct engine compiles it."""
-    u = tau
-    if quantum_nm > 0.0:
-        u = quantum_nm * np.rint(u / quantum_nm)
-    if slew_nm_per_s > 0.0:
-        du = slew_nm_per_s * dt
-        u = min(max(u, prev - du), prev + du)
-    return u
-
-
 def linear_arrays(model: PlantModel, hub: HubConfig, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """For a hub whose effects are all linear (HubConfig.linear): the exact step on p = [x, (tau_a)]
     with the held command u, p_next = AB @ [p, u], and the net hub torque's row in [p, u] (the
@@ -250,14 +236,14 @@ class HubPlant:
         if x0 is not None:
             self.x = x0
         self._modes: dict = {}
-        self._E: dict = {}
+        self._arrays: dict = {}  # the step's arrays: the modes' (key None) and per tick length
         self._W: dict = {}
         self._standard: set = set()  # (mode, substep length) of the cached exponentials
         self.ledger = ledger
         self.work_in = 0.0  # with ledger: the drive's and the held cogging torque's work so far (J)
         self.events = 0  # switching events located
         self.capped = 0  # ticks that hit MAX_EVENTS
-        self.mode = (0, FREE if not self.friction else STICK)
+        self._mi = hub_kernel.mode_index(0, FREE if not self.friction else STICK)
         self._decide_friction()
 
     # ---- the state seen from outside ------------------------------------------------------------
@@ -433,163 +419,122 @@ class HubPlant:
             E = E @ E
         return W
 
-    def _set_held(self) -> None:
-        """The torques held over the coming segment: cogging from the motor angle, friction by mode."""
-        z, hub, b = self.z, self.hub, self.body
-        N = hub.gear_ratio
-        if hub.cogging_amplitudes_nm:
-            th_m = N * z[b]
-            z[self.i_cg] = N * sum(a * math.sin(h * th_m) for a, h in zip(hub.cogging_amplitudes_nm, hub.cogging_harmonics))
-        fric = self.mode[1]
-        if fric in (1, -1):
-            v = z[self.ne + b]
-            Fc, Fs = hub.coulomb_friction_nm, hub.static_nm
-            z[self.i_fr] = -fric * (Fc + (Fs - Fc) * math.exp(-(v / hub.stribeck_velocity_rad_s) ** 2))
-        else:
-            z[self.i_fr] = 0.0
+    # ---- the step: HubPlant's arrays, stepped by sim_plant.hub_kernel ---------------------------------
+    def _modes_on(self):
+        """Every mode this hub can be in: contact with backlash, slip and stick with dry friction."""
+        contacts = (-1, 0, 1) if self.backlash else (0,)
+        frics = (-1, STICK, 1) if self.friction else (FREE,)
+        return [(c, f) for c in contacts for f in frics]
 
-    def _decide_friction(self, contact: int | None = None) -> None:
-        """At rest or at a velocity reversal: stick if the holding torque is within the static
-        friction, else slip the way the other torques push."""
-        contact = self.mode[0] if contact is None else contact
-        if not self.friction:
-            self.mode = (contact, FREE)
-            return
-        v = self.z[self.ne + self.body]
-        if v != 0.0:
-            self.mode = (contact, 1 if v > 0 else -1)
-            return
-        self._set_held()
-        h = self._mode((contact, STICK))[3]
-        hz = float(h @ self.z)
-        self.mode = (contact, STICK if abs(hz) <= self.hub.static_nm else (-1 if hz > 0 else 1))
+    def _static_arrays(self):
+        """Per mode (hub_kernel.mode_index): F, the guards G (padded to MAX_GUARDS rows, an unused
+        row's tolerance +inf), G', their tolerances, counts and targets, the stick phase's
+        holding-torque row, the net hub torque's row; then the indices and values the step needs."""
+        got = self._arrays.get(None)
+        if got is None:
+            nz, M, G_ = self.nz, hub_kernel.MODES, hub_kernel.MAX_GUARDS
+            F, G, TOL = np.zeros((M, nz, nz)), np.zeros((M, G_, nz)), np.full((M, G_), np.inf)
+            NG, TC, TF = np.zeros(M, np.int64), np.zeros((M, G_), np.int64), np.zeros((M, G_), np.int64)
+            HROW, NET = np.zeros((M, nz)), np.zeros((M, nz))
+            for mode in self._modes_on():
+                mi = hub_kernel.mode_index(*mode)
+                Fm, Gm, targets, h, _, tol = self._mode(mode)
+                F[mi], NG[mi], NET[mi] = Fm, len(Gm), self._net_row(mode)
+                G[mi, :len(Gm)], TOL[mi, :len(Gm)] = Gm, tol
+                for r, (c, f) in enumerate(targets):
+                    TC[mi, r], TF[mi, r] = c, hub_kernel.DECIDE if f is None else f
+                if h is not None:
+                    HROW[mi] = h
+            GT = np.ascontiguousarray(G.transpose(0, 2, 1))
+            hub = self.hub
+            INTS = np.array([self.i_u, self.i_fr, self.i_cg, self.ne, self.body, int(self.friction)], np.int64)
+            REALS = np.array([hub.static_nm, hub.coulomb_friction_nm, hub.stribeck_velocity_rad_s, hub.gear_ratio,
+                              hub.torque_quantum_nm, hub.torque_slew_nm_per_s], dtype=float)
+            AMPS = np.array(hub.cogging_amplitudes_nm, dtype=float)
+            HARMS = np.array(hub.cogging_harmonics, dtype=float)
+            got = self._arrays[None] = (F, G, GT, TOL, NG, TC, TF, HROW, NET, INTS, REALS, AMPS, HARMS)
+        return got
 
-    def _enter(self, target) -> None:
-        contact, fric = target
-        if fric is None:  # a slip's velocity reached zero
-            self.z[self.ne + self.body] = 0.0
-            self._decide_friction(contact)
-        else:
-            if fric == STICK:
-                self.z[self.ne + self.body] = 0.0
-            self.mode = (contact, fric)
-        self.events += 1
+    def _tick_arrays(self, dt: float):
+        """Per mode, for ticks of dt: (h, expm(F h), ladder, L): the tick in as many equal parts h
+        as a guard needs to be seen between its boundary crossings (SUBSTEP_RAD of the mode's
+        fastest oscillation each; one part for a mode with no guard), and ladder[j] = expm(F h
+        2^-j), j = 1..L, by squaring from ladder[L] with ||F h 2^-L|| <= 0.01 (small, and not so
+        small that I + F h 2^-L loses its digits): any fraction of h is then matrix-vector products."""
+        got = self._arrays.get(dt)
+        if got is None:
+            nz, M = self.nz, hub_kernel.MODES
+            per = {}
+            for mode in self._modes_on():
+                F, G = self._mode(mode)[:2]
+                m = 1
+                if len(G):
+                    m = max(1, math.ceil(np.abs(np.linalg.eigvals(F).imag).max() * dt / SUBSTEP_RAD))
+                h = dt / m
+                L = max(1, math.ceil(math.log2(max(np.abs(F).sum(axis=0).max() * h / 1e-2, 2.0))))
+                ladder = [None] * (L + 1)
+                ladder[L] = scipy.linalg.expm(F * (h / 2.0 ** L))
+                for j in range(L - 1, 0, -1):
+                    ladder[j] = ladder[j + 1] @ ladder[j + 1]
+                per[mode] = (h, self._expm(mode, h), ladder, L, m)
+                self._standard.add((mode, h))
+            Lmax = max(v[3] for v in per.values())
+            HSUB, E, LAD, NL = np.ones(M), np.zeros((M, nz, nz)), np.zeros((M, Lmax + 1, nz, nz)), np.zeros(M, np.int64)
+            for mode, (h, Em, ladder, L, _) in per.items():
+                mi = hub_kernel.mode_index(*mode)
+                HSUB[mi], E[mi], NL[mi] = h, Em, L
+                for j in range(1, L + 1):
+                    LAD[mi, j] = ladder[j]
+            # the segments one tick can have (for the ledger's log): its sub-steps, and per event one
+            # more plus the partial one after it
+            cap = (max(v[4] for v in per.values()) + 2) * (hub_kernel.MAX_EVENTS + 2)
+            seg = (np.zeros(cap, np.int64), np.zeros(cap), np.zeros((cap, nz)))
+            got = self._arrays[dt] = (HSUB, E, LAD, NL, seg)
+        return got
 
-    # ---- the step -------------------------------------------------------------------------------
+    def arrays(self, dt: float) -> tuple:
+        """What hub_kernel.step takes after (z, mode, tau, dt), for ticks of dt, without a segment log."""
+        F, G, GT, TOL, NG, TC, TF, HROW, _, INTS, REALS, AMPS, HARMS = self._static_arrays()
+        HSUB, E, LAD, NL, _ = self._tick_arrays(dt)
+        return (F, G, GT, TOL, NG, TC, TF, HROW, HSUB, E, LAD, NL, INTS, REALS, AMPS, HARMS) + _NO_LOG
+
+    @property
+    def mode(self) -> tuple[int, int]:
+        """(contact -1/0/+1, friction -1/+1 slipping, STICK, FREE)."""
+        return hub_kernel.mode_of(self._mi)
+
+    @mode.setter
+    def mode(self, value) -> None:
+        self._mi = hub_kernel.mode_index(*value)
+
+    @property
+    def mode_index(self) -> int:
+        return self._mi
+
+    def _decide_friction(self) -> None:
+        """At rest: stick if the holding torque is within the static friction, else slip (hub_kernel.decide)."""
+        _, _, _, _, _, _, _, HROW, _, INTS, REALS, AMPS, HARMS = self._static_arrays()
+        self._mi = int(hub_kernel.decide(self.z, self.mode[0], self._mi, INTS, REALS, AMPS, HARMS, HROW))
+
     def command(self, tau: float, dt: float) -> float:
         """The drive's torque command after its resolution and its slew limit."""
         return drive_command(tau, float(self.z[self.i_u]), self.hub.torque_quantum_nm, self.hub.torque_slew_nm_per_s, dt)
 
     def step(self, tau: float, dt: float) -> None:
-        z = self.z
-        z[self.i_u] = self.command(tau, dt)
-        left, events = dt, 0
-        while left > 1e-9 * dt:  # (what the sub-steps leave of the tick, to round-off)
-            self._set_held()
-            _, G, targets, _, _, tol = self._mode(self.mode)
-            g0 = G @ z + tol
-            if len(g0) and g0.min() < 0.0 and events < MAX_EVENTS:  # the new command (or a held torque) changes the mode now
-                self._enter(targets[int(np.argmin(g0))])
-                events += 1
-                continue
-            h, E, ladder = self._substep(dt)
-            if left < h * (1 - 1e-9):  # the rest of a sub-step after an event
-                z1, h = self._propagate(z, left, h, ladder), left
-            else:
-                z1 = E @ z
-            g1 = G @ z1 + tol
-            if not len(g1) or g1.min() >= 0.0 or events >= MAX_EVENTS:
-                self.capped += events >= MAX_EVENTS and len(g1) and g1.min() < 0.0
-                self._advance(z1, h)
-                left -= h
-                continue
-            got = self._locate(G, tol, h, self._substep(dt))
-            if got is None:  # (passed by the cached exponential, not by the squared ones: round-off at the very end)
-                self._advance(z1, h)
-                left -= h
-                continue
-            s, z_event, row = got
-            self._advance(z_event, s)
-            left -= s
-            self._enter(targets[row])
-            events += 1
+        """One tick: hub_kernel.step on this plant's arrays (compiled when numba imports)."""
+        args = self.arrays(dt)
+        if self.ledger:
+            args = args[:-3] + self._tick_arrays(dt)[4]
+        mi, events, capped, nseg = hub_kernel.step(self.z, self._mi, float(tau), float(dt), *args)
+        if self.ledger:
+            SEG_MODE, SEG_S, SEG_Z = args[-3:]
+            if nseg >= len(SEG_S):
+                raise RuntimeError("HubPlant's ledger: more segments in a tick than its log holds")
+            for k in range(nseg):  # the drive's and the cogging torque's work over each segment, from its start
+                self.work_in += self._work(hub_kernel.mode_of(int(SEG_MODE[k])), float(SEG_S[k]), SEG_Z[k])
+        self._mi = int(mi)
+        self.events += int(events)
+        self.capped += int(capped)
 
-    def _substep(self, dt: float):
-        """(h, expm(F h), ladder) of the mode: the tick in as many equal parts h as a guard needs
-        to be seen between its boundary crossings (SUBSTEP_RAD of the mode's fastest oscillation
-        each; one part for a mode with no guard), and ladder[j] = expm(F h 2^-j), j = 1..L, by
-        squaring from ladder[L] with ||F h 2^-L|| <= 0.01 (small, and not so small that I + F h
-        2^-L loses its digits): any fraction of h is then matrix-vector products."""
-        key = (self.mode, dt)
-        got = self._E.get(key)
-        if got is None:
-            F, G = self._mode(self.mode)[:2]
-            m = 1
-            if len(G):
-                m = max(1, math.ceil(np.abs(np.linalg.eigvals(F).imag).max() * dt / SUBSTEP_RAD))
-            h = dt / m
-            L = max(1, math.ceil(math.log2(max(np.abs(F).sum(axis=0).max() * h / 1e-2, 2.0))))
-            ladder = [None] * (L + 1)
-            ladder[L] = scipy.linalg.expm(F * (h / 2.0 ** L))
-            for j in range(L - 1, 0, -1):
-                ladder[j] = ladder[j + 1] @ ladder[j + 1]
-            got = self._E[key] = (h, self._expm(self.mode, h), ladder)
-            self._standard.add((self.mode, h))
-        return got
 
-    def _taylor(self, z: np.ndarray) -> np.ndarray:
-        """T with z(r) = sum_i r^i T[i] (order TAYLOR), for r within a ladder's last rung."""
-        F = self._mode(self.mode)[0]
-        T = [z]
-        for i in range(1, TAYLOR + 1):
-            T.append(F @ T[-1] / i)
-        return np.array(T)
-
-    def _propagate(self, z: np.ndarray, r: float, h: float, ladder) -> np.ndarray:
-        """z after r < h in the current mode: the ladder's rungs for r's binary digits, the
-        Taylor polynomial for what is left (below h 2^-L)."""
-        for j in range(1, len(ladder)):
-            step = h / 2.0 ** j
-            if r >= step:
-                z = ladder[j] @ z
-                r -= step
-        return r ** np.arange(TAYLOR + 1) @ self._taylor(z)
-
-    def _locate(self, G: np.ndarray, tol: np.ndarray, s_max: float, sub):
-        """The first instant in (0, s_max] a guard passes -tol: (s, the state there, the guard's
-        row), or None when none is passed after all.  Bisection over the binary fractions of the
-        sub-step (the ladder's rungs: matrix-vector products), then within the last rung the root
-        of the guard's Taylor polynomial (order 6: error below 1e-17 relative)."""
-        h, _, ladder = sub
-        z, s = self.z.copy(), 0.0
-        for j in range(1, len(ladder)):
-            step = h / 2.0 ** j
-            if s + step <= s_max:
-                zt = ladder[j] @ z
-                if (G @ zt + tol).min() >= 0.0:
-                    z, s = zt, s + step
-        rung = h / 2.0 ** (len(ladder) - 1)
-        T = self._taylor(z)
-        GT = T @ G.T  # (order, guards)
-        def worst(r):  # noqa: E306
-            return float((r ** np.arange(TAYLOR + 1) @ GT + tol).min())
-        span = min(rung, s_max - s)
-        if worst(span) >= 0.0:
-            if s + span < s_max:
-                span = rung  # (round-off between the rungs and the polynomial: fail at the rung's end)
-            else:
-                return None
-        lo, hi = 0.0, span
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if worst(mid) >= 0.0 else (lo, mid)
-        zr = lo ** np.arange(TAYLOR + 1) @ T
-        past = hi ** np.arange(TAYLOR + 1) @ GT + tol
-        return s + lo, zr, int(np.argmin(past))
-
-    def _advance(self, z1: np.ndarray, s: float) -> None:
-        if self.ledger and s > 0:
-            self.work_in += self._work(self.mode, s, self.z)
-        self.z[:] = z1
-        if self.mode[1] == STICK:
-            self.z[self.ne + self.body] = 0.0  # (exactly: the coordinate is constrained)
+_NO_LOG = (np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 1)))
