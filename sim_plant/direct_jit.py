@@ -1,9 +1,9 @@
 """The direct run compiled with numba: the firmware's healthy tick and the exact ZOH
 step in one numba loop, for long studies.  The Python firmware object stays the reference.
 
-Scope: ideal sensors (no sensor or actuator model), a torque limit set, of a real hub
-(sim_plant.hub) its linear effects only (viscous friction, the motor's inertia, the current loop,
-the torque's resolution and slew: HubConfig.linear), and a plant at rest while
+Scope: ideal sensors (no sensor or actuator model), a torque limit set, any hub (sim_plant.hub:
+its linear effects as one exact matrix step, dry friction, cogging and backlash by HubPlant's own
+step, sim_plant.hub_kernel, compiled), and a plant at rest while
 the firmware zeroes (or zeroing off): the zeroing of ideal sensors at rest finds offsets of exactly
 0, so regulation starts from the same state with nothing to subtract.  In that scope the
 firmware, once armed, runs every tick as RUNNING with all channels in service, and the tick is
@@ -24,7 +24,8 @@ from firmware_model import FirmwareConfig, law
 from . import metrics
 
 from .direct import channel_outputs
-from .hub import HubConfig, drive_command, linear_arrays
+from . import hub_kernel
+from .hub import HubConfig, HubPlant, drive_command, linear_arrays
 from .model import PlantModel
 from .trajectory import Trajectory
 
@@ -34,43 +35,51 @@ except ImportError:  # the firmware object serves
     numba = None
 
 
-def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, ticks, X, TAU, INT, keep, m, TIP, S0, H, NET, quantum, slew):
+def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, ticks, X, TAU, INT, keep, m, TIP, S0, H, quantum, slew,
+            hub):
     """With keep: X[k] = state at tick k, TAU[k] = torque applied over tick k, INT[k] = accumulators
     used at tick k.  Without: nothing per tick is kept, and the metrics' state m (sim_plant.metrics)
     observes every tick and the final state (V from the plant's energy, x' H x with H = diag(K, M)/2,
     and the law's v_ctrl): a run of any length in fixed memory.  Returns -1 when every tick stayed
     healthy, else the first tick that did not.
 
-    The plant is p = [x, (the drive's lagged torque)], stepped with the held command u as
-    p_next = AB @ [p, u] (sim_plant.hub.linear_arrays; the ideal hub: p = x); NET is the net hub
-    torque's row in [p, u] (an acceleration channel's feedthrough), and the drive's command passes
-    its resolution and slew limit (hub.drive_command; 0: none)."""
+    The plant's state is s: with a hub of linear effects (or the ideal one), s = [p, u],
+    p = [x, (the drive's lagged torque)], stepped with the held command u as s[:-1] = AB @ s
+    (sim_plant.hub.linear_arrays; the ideal hub: p = x) after the drive's command passes its
+    resolution and slew limit (hub.drive_command; 0: none).  With any other hub (hub[0]), s is
+    HubPlant's augmented state z in its mode, stepped by hub_kernel.step, HubPlant's own step, on
+    HubPlant's arrays.  Either way x = s[XI], the encoder reads s[ENC[0]], s[ENC[1]], and
+    NETS[mode] is the net hub torque's row in s (an acceleration channel's feedthrough)."""
+    (on, z0, mi, XI, ENC, NETS, F, G, GT, TOL, NG, TC, TF, HROW, HSUB, E, LAD, NL, INTS, REALS, AMPS, HARMS,
+     SEG_MODE, SEG_S, SEG_Z) = hub
     n2 = x0.shape[0]
     n = n2 // 2
-    npl = AB.shape[0]
     nch = kf.shape[0]
-    xa = np.zeros(npl + 1)
-    xn = np.zeros(npl)
-    for i in range(n2):
-        xa[i] = x0[i]
+    if on:
+        s = z0.copy()
+        npl = 0
+    else:
+        npl = AB.shape[0]
+        s = np.zeros(npl + 1)
+        for i in range(n2):
+            s[i] = x0[i]
+    xs = np.zeros(n2)
+    xn = np.zeros(max(npl, 1))
     I = np.zeros(nch)
     f = np.zeros(nch)
     fprev = np.zeros(nch)
     th_prev = 0.0
     thd_prev = 0.0
     for k in range(ticks):
-        th = xa[0]
-        thd = xa[n]
+        for i in range(n2):
+            xs[i] = s[XI[i]]
+        th = s[ENC[0]]
+        thd = s[ENC[1]]
         if not (np.isfinite(th) and np.isfinite(thd)):
             return k
-        tau_net = 0.0
-        for i in range(npl + 1):
-            tau_net += NET[i] * xa[i]
+        tau_net = np.dot(NETS[mi], s)  # (dot products as numpy's: HubPlant.tau, OutputMap)
         for j in range(nch):  # f = C x + d tau_net (OutputMap)
-            acc = 0.0
-            for i in range(n2):
-                acc += C[j, i] * xa[i]
-            f[j] = acc + d[j] * tau_net
+            f[j] = np.dot(C[j], xs) + d[j] * tau_net
             if not (np.isfinite(f[j]) and abs(f[j]) <= range_f[j]):
                 return k
         if k == 0:
@@ -89,32 +98,36 @@ def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, t
         tau = saturate(raw, lim)
         if keep:
             for i in range(n2):
-                X[k, i] = xa[i]
+                X[k, i] = xs[i]
             TAU[k] = tau
             for j in range(nch):
                 INT[k, j] = I[j]
         else:
-            _observe(m, xa, n2, tau, I, kf, kp, theta_f, TIP, S0, H)
+            _observe(m, xs, n2, tau, I, kf, kp, theta_f, TIP, S0, H)
         for j in range(nch):
             fprev[j] = f[j]
         th_prev = th
         thd_prev = thd
-        xa[npl] = command(tau, xa[npl], quantum, slew, dt)  # the ZOH step on [p, u] (ZohPlant.step, HubPlant's linear modes)
-        for i in range(npl):
-            acc = 0.0
-            for l in range(npl + 1):
-                acc += AB[i, l] * xa[l]
-            xn[i] = acc
-        for i in range(npl):
-            xa[i] = xn[i]
+        if on:  # HubPlant.step
+            mi, _, _, _ = hub_step(s, mi, tau, dt, F, G, GT, TOL, NG, TC, TF, HROW, HSUB, E, LAD, NL, INTS, REALS, AMPS, HARMS,
+                                   SEG_MODE, SEG_S, SEG_Z)
+        else:  # the ZOH step on [p, u] (ZohPlant.step, HubPlant's linear modes)
+            s[npl] = command(tau, s[npl], quantum, slew, dt)
+            for i in range(npl):
+                acc = 0.0
+                for l in range(npl + 1):
+                    acc += AB[i, l] * s[l]
+                xn[i] = acc
+            for i in range(npl):
+                s[i] = xn[i]
+    for i in range(n2):
+        xs[i] = s[XI[i]]
     if keep:
         for i in range(n2):
-            X[ticks, i] = xa[i]
+            X[ticks, i] = xs[i]
     else:
-        tau_net = 0.0
-        for i in range(npl + 1):
-            tau_net += NET[i] * xa[i]
-        _observe(m, xa, n2, tau_net, I, kf, kp, theta_f, TIP, S0, H)  # the final state, with the plant's torque and the last accumulators
+        tau_net = np.dot(NETS[mi], s)
+        _observe(m, xs, n2, tau_net, I, kf, kp, theta_f, TIP, S0, H)  # the final state, with the plant's torque and the last accumulators
     return -1
 
 
@@ -142,14 +155,47 @@ if numba is not None:  # the law's and the metrics' one definitions, compiled in
         law.increment, law.channel_term, law.raw_torque, law.saturate, law.v_ctrl))
     observe = numba.njit(inline="always", cache=True)(metrics.observe)
     command = numba.njit(inline="always", cache=True)(drive_command)
+    hub_step = hub_kernel.step  # (compiled there: HubPlant steps with the same function)
     _observe = numba.njit(inline="always", cache=True)(_observe_state)
 kernel = numba.njit(cache=True)(_kernel) if numba is not None else None
 
 
 def in_scope(config: FirmwareConfig, x0: np.ndarray | None = None, hub: HubConfig = HubConfig()) -> bool:
-    """The compiled engine's scope; of a real hub, the linear effects (HubConfig.linear)."""
+    """The compiled engine's scope (every hub effect is in it: HubPlant's own step is compiled)."""
     at_rest = x0 is None or not np.any(x0)
-    return kernel is not None and config.limits.torque_limit_nm is not None and (at_rest or config.zero_ticks == 0) and hub.linear
+    return kernel is not None and config.limits.torque_limit_nm is not None and (at_rest or config.zero_ticks == 0)
+
+
+def _no_hub(n: int, net: np.ndarray) -> tuple:
+    """The kernel's hub argument for the ideal hub or one of linear effects (s = [p, u]): x = s[:2n],
+    the encoder on the hub, the net torque's one row; HubPlant's arrays unused (of their types)."""
+    i, f = np.int64, float
+    return (False, np.zeros(1), 0, np.arange(2 * n, dtype=i), np.array([0, n], i), np.ascontiguousarray(net[None, :]),
+            np.zeros((1, 1, 1)), np.zeros((1, 1, 1)), np.zeros((1, 1, 1)), np.zeros((1, 1)), np.zeros(1, i), np.zeros((1, 1), i),
+            np.zeros((1, 1), i), np.zeros((1, 1)), np.ones(1), np.zeros((1, 1, 1)), np.zeros((1, 1, 1, 1)), np.zeros(1, i),
+            np.zeros(6, i), np.zeros(6), np.zeros(0, f), np.zeros(0, f), np.zeros(0, i), np.zeros(0), np.zeros((0, 1)))
+
+
+def plant_arrays(model: PlantModel, hub: HubConfig, dt: float, x0: np.ndarray | None = None) -> tuple[np.ndarray, tuple]:
+    """(AB, the kernel's hub argument): the exact ZOH on [x, u] for the ideal hub, HubPlant's
+    linear step for a hub of linear effects (hub.linear_arrays), else HubPlant's arrays for
+    hub_kernel.step with its state and mode at the start (x0: HubPlant's own placing)."""
+    n = model.n_dof
+    if hub.ideal:
+        Ad, Bd = model.zoh(dt)
+        AB = np.ascontiguousarray(np.hstack([Ad, Bd[:, None]]))
+        NET = np.zeros(AB.shape[1])
+        NET[-1] = 1.0  # the held torque itself
+        return AB, _no_hub(n, NET)
+    if hub.linear:
+        AB, NET = linear_arrays(model, hub, dt)
+        return AB, _no_hub(n, NET)
+    p = HubPlant(model, hub, x0)
+    A = p.arrays(dt)
+    NETS = p._static_arrays()[8]
+    k = n if p.backlash and hub.encoder_side == "motor" else 0
+    XI = np.array(list(range(n)) + list(range(p.ne, p.ne + n)), dtype=np.int64)
+    return np.zeros((1, 1)), (True, p.z.copy(), p.mode_index, XI, np.array([k, p.ne + k], np.int64), NETS) + A
 
 
 def _run(model: PlantModel, config: FirmwareConfig, duration_s: float, x0: np.ndarray | None, keep: bool, hub: HubConfig = HubConfig()):
@@ -161,13 +207,7 @@ def _run(model: PlantModel, config: FirmwareConfig, duration_s: float, x0: np.nd
     ticks = int(round(duration_s * config.rate_hz))
     if ticks < 1:
         return None
-    if hub.ideal:
-        Ad, Bd = model.zoh(dt)
-        AB = np.ascontiguousarray(np.hstack([Ad, Bd[:, None]]))
-        NET = np.zeros(AB.shape[1])
-        NET[-1] = 1.0  # the held torque itself
-    else:
-        AB, NET = linear_arrays(model, hub, dt)
+    AB, hub_args = plant_arrays(model, hub, dt, x0)
     maps = channel_outputs(model, config)
     n, n2, nch = model.n_dof, 2 * model.n_dof, len(maps)
     C = np.array([m.C for m in maps], dtype=float).reshape(nch, n2)
@@ -189,8 +229,8 @@ def _run(model: PlantModel, config: FirmwareConfig, duration_s: float, x0: np.nd
     metrics.start(m)
     x_init = np.zeros(n2) if x0 is None else np.asarray(x0, dtype=float)
     bad = kernel(AB, C, d, g.kp_nm_per_rad, g.kv_nms_per_rad, kf, range_f, config.theta_f_rad, float(config.limits.torque_limit_nm),
-                 dt, config.accumulation == "increment", x_init, ticks, X, tau, I, keep, m, TIP / L, S0, H, NET,
-                 float(hub.torque_quantum_nm), float(hub.torque_slew_nm_per_s))
+                 dt, config.accumulation == "increment", x_init, ticks, X, tau, I, keep, m, TIP / L, S0, H,
+                 float(hub.torque_quantum_nm), float(hub.torque_slew_nm_per_s), hub_args)
     if bad >= 0:
         return None
     return X, tau, I, m, ticks

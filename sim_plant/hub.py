@@ -237,6 +237,7 @@ class HubPlant:
             self.x = x0
         self._modes: dict = {}
         self._arrays: dict = {}  # the step's arrays: the modes' (key None) and per tick length
+        self._dts: dict = {}  # tick lengths by their value to 1e-12 s: the first seen
         self._W: dict = {}
         self._standard: set = set()  # (mode, substep length) of the cached exponentials
         self.ledger = ledger
@@ -521,7 +522,10 @@ class HubPlant:
         return drive_command(tau, float(self.z[self.i_u]), self.hub.torque_quantum_nm, self.hub.torque_slew_nm_per_s, dt)
 
     def step(self, tau: float, dt: float) -> None:
-        """One tick: hub_kernel.step on this plant's arrays (compiled when numba imports)."""
+        """One tick: hub_kernel.step on this plant's arrays (compiled when numba imports).  A tick
+        length equal to one already seen to 1e-12 s is that one (as ZohPlant's: the loop's grid
+        differences vary in their last bits), so its arrays are built once."""
+        dt = self._dts.setdefault(round(dt, 12), dt)
         args = self.arrays(dt)
         if self.ledger:
             args = args[:-3] + self._tick_arrays(dt)[4]
