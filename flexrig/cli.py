@@ -309,6 +309,7 @@ def direct_summary(a, rig) -> dict:
 
 
 COMPILED_MIN_TICKS = 60_000  # below this, importing numba costs more than the firmware object saves
+HUB_COMPILED_MIN_TICKS = 5_000  # the same with dry friction, cogging or backlash (HubPlant's tick costs more; it imports numba too)
 
 
 def direct_engine(choice: str, rig) -> str:
@@ -319,16 +320,12 @@ def direct_engine(choice: str, rig) -> str:
     if choice == "firmware" or rig.firmware.limits.torque_limit_nm is None:
         return "firmware"  # (with no torque limit the firmware refuses to arm: the firmware object says so)
     has_numba = importlib.util.find_spec("numba") is not None
-    if not rig.hub.linear:  # the compiled loop models a hub's linear effects; the firmware object steps the rest
-        if choice == "compiled":
-            raise UsageError("--engine compiled models the hub's linear effects only (viscous friction, motor inertia, the current loop); "
-                             "this rig's [hub] has dry friction, cogging or backlash (use --engine firmware or auto)")
-        return "firmware"
     if choice == "compiled":
         if not has_numba:
             raise UsageError("--engine compiled needs numba, which did not import here (pip install numba)")
         return "compiled"
-    long_run = rig.run.duration_s * rig.run.rate_hz >= COMPILED_MIN_TICKS
+    ticks = rig.run.duration_s * rig.run.rate_hz
+    long_run = ticks >= (COMPILED_MIN_TICKS if rig.hub.linear else HUB_COMPILED_MIN_TICKS)
     return "compiled" if long_run and has_numba else "firmware"
 
 
@@ -698,7 +695,8 @@ def build_parser() -> Parser:
     s.add_argument("--engine", choices=("auto", "firmware", "compiled", "c"), default="auto",
                    help="with --direct: the firmware object, or the compiled loop (numba; the same trajectory, "
                         "falls back to the firmware object if a tick leaves the healthy path); auto: compiled "
-                        f"from {COMPILED_MIN_TICKS} ticks when numba is installed. On the CAN rig: c runs the C firmware "
+                        f"from {COMPILED_MIN_TICKS} ticks ({HUB_COMPILED_MIN_TICKS} with dry friction, cogging or backlash in [hub]) "
+                        "when numba is installed. On the CAN rig: c runs the C firmware "
                         "(firmware_c/, built with the system C compiler at first use)")
     s.add_argument("--rig", help="rig file (TOML); default: the paper's kf = 500 case")
     s.add_argument("--out", help="output folder (default: a fresh sim-out-* folder here)")

@@ -36,7 +36,7 @@ except ImportError:  # the firmware object serves
 
 
 def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, ticks, X, TAU, INT, keep, m, TIP, S0, H, quantum, slew,
-            hub):
+            hub, NZ):
     """With keep: X[k] = state at tick k, TAU[k] = torque applied over tick k, INT[k] = accumulators
     used at tick k.  Without: nothing per tick is kept, and the metrics' state m (sim_plant.metrics)
     observes every tick and the final state (V from the plant's energy, x' H x with H = diag(K, M)/2,
@@ -49,7 +49,10 @@ def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, t
     resolution and slew limit (hub.drive_command; 0: none).  With any other hub (hub[0]), s is
     HubPlant's augmented state z in its mode, stepped by hub_kernel.step, HubPlant's own step, on
     HubPlant's arrays.  Either way x = s[XI], the encoder reads s[ENC[0]], s[ENC[1]], and
-    NETS[mode] is the net hub torque's row in s (an acceleration channel's feedthrough)."""
+    NETS[mode] is the net hub torque's row in s (an acceleration channel's feedthrough).
+
+    NZ: empty, or the sensor noise per tick and channel, added to what the firmware reads (the
+    sweep's noisy cases: the very numbers its firmware object's sensor would draw)."""
     (on, z0, mi, XI, ENC, NETS, F, G, GT, TOL, NG, TC, TF, HROW, HSUB, E, LAD, NL, INTS, REALS, AMPS, HARMS,
      SEG_MODE, SEG_S, SEG_Z) = hub
     n2 = x0.shape[0]
@@ -80,6 +83,8 @@ def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, t
         tau_net = np.dot(NETS[mi], s)  # (dot products as numpy's: HubPlant.tau, OutputMap)
         for j in range(nch):  # f = C x + d tau_net (OutputMap)
             f[j] = np.dot(C[j], xs) + d[j] * tau_net
+            if NZ.shape[0] > 0:
+                f[j] = f[j] + NZ[k, j]
             if not (np.isfinite(f[j]) and abs(f[j]) <= range_f[j]):
                 return k
         if k == 0:
@@ -155,7 +160,7 @@ if numba is not None:  # the law's and the metrics' one definitions, compiled in
         law.increment, law.channel_term, law.raw_torque, law.saturate, law.v_ctrl))
     observe = numba.njit(inline="always", cache=True)(metrics.observe)
     command = numba.njit(inline="always", cache=True)(drive_command)
-    hub_step = hub_kernel.step  # (compiled there: HubPlant steps with the same function)
+    hub_step = hub_kernel.compiled()  # (HubPlant steps with the same compiled function)
     _observe = numba.njit(inline="always", cache=True)(_observe_state)
 kernel = numba.njit(cache=True)(_kernel) if numba is not None else None
 
@@ -198,9 +203,10 @@ def plant_arrays(model: PlantModel, hub: HubConfig, dt: float, x0: np.ndarray | 
     return np.zeros((1, 1)), (True, p.z.copy(), p.mode_index, XI, np.array([k, p.ne + k], np.int64), NETS) + A
 
 
-def _run(model: PlantModel, config: FirmwareConfig, duration_s: float, x0: np.ndarray | None, keep: bool, hub: HubConfig = HubConfig()):
+def _run(model: PlantModel, config: FirmwareConfig, duration_s: float, x0: np.ndarray | None, keep: bool, hub: HubConfig = HubConfig(),
+         noise: np.ndarray | None = None):
     """The kernel on the model's arrays: (X, tau, I, m) or None (out of scope, or a tick left the
-    healthy path)."""
+    healthy path).  noise: (ticks, channels) added to the channels' samples, or None."""
     if not in_scope(config, x0, hub):
         return None
     dt = config.period_s
@@ -230,17 +236,19 @@ def _run(model: PlantModel, config: FirmwareConfig, duration_s: float, x0: np.nd
     x_init = np.zeros(n2) if x0 is None else np.asarray(x0, dtype=float)
     bad = kernel(AB, C, d, g.kp_nm_per_rad, g.kv_nms_per_rad, kf, range_f, config.theta_f_rad, float(config.limits.torque_limit_nm),
                  dt, config.accumulation == "increment", x_init, ticks, X, tau, I, keep, m, TIP / L, S0, H,
-                 float(hub.torque_quantum_nm), float(hub.torque_slew_nm_per_s), hub_args)
+                 float(hub.torque_quantum_nm), float(hub.torque_slew_nm_per_s), hub_args,
+                 np.zeros((0, nch)) if noise is None else np.ascontiguousarray(noise, dtype=float).reshape(ticks, nch))
     if bad >= 0:
         return None
     return X, tau, I, m, ticks
 
 
 def run_direct_compiled(model: PlantModel, config: FirmwareConfig, duration_s: float, x0: np.ndarray | None = None,
-                        hub: HubConfig = HubConfig()) -> Trajectory | None:
+                        hub: HubConfig = HubConfig(), noise: np.ndarray | None = None) -> Trajectory | None:
     """The trajectory run_direct would give, or None when the compiled path does not apply (out of
-    scope, numba missing, or a tick left the healthy path): then use run_direct."""
-    got = _run(model, config, duration_s, x0, keep=True, hub=hub)
+    scope, numba missing, or a tick left the healthy path): then use run_direct.  noise (ticks,
+    channels): added to each tick's channel samples, as run_direct's sensor model adding them."""
+    got = _run(model, config, duration_s, x0, keep=True, hub=hub, noise=noise)
     if got is None:
         return None
     X, tau, I, _, ticks = got

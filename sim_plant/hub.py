@@ -515,6 +515,7 @@ class HubPlant:
     def _decide_friction(self) -> None:
         """At rest: stick if the holding torque is within the static friction, else slip (hub_kernel.decide)."""
         _, _, _, _, _, _, _, HROW, _, INTS, REALS, AMPS, HARMS = self._static_arrays()
+        hub_kernel.compiled()  # (so that decide is the compiled one, as in the step)
         self._mi = int(hub_kernel.decide(self.z, self.mode[0], self._mi, INTS, REALS, AMPS, HARMS, HROW))
 
     def command(self, tau: float, dt: float) -> float:
@@ -529,7 +530,7 @@ class HubPlant:
         args = self.arrays(dt)
         if self.ledger:
             args = args[:-3] + self._tick_arrays(dt)[4]
-        mi, events, capped, nseg = hub_kernel.step(self.z, self._mi, float(tau), float(dt), *args)
+        mi, events, capped, nseg = hub_kernel.compiled()(self.z, self._mi, float(tau), float(dt), *args)
         if self.ledger:
             SEG_MODE, SEG_S, SEG_Z = args[-3:]
             if nseg >= len(SEG_S):

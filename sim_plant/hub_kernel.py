@@ -6,7 +6,7 @@ their targets, the stick phase's holding-torque row, and per tick length the sub
 exponential and its ladder of squared exponentials); `step` below is the whole tick on them: the
 drive's command, the held friction and cogging torques, the guards at sub-steps, an event's
 location by bisection on the ladder and a Taylor polynomial, and the mode it enters.  HubPlant.step
-calls it (compiled when numba imports, else as Python), and the compiled --direct engine
+calls it (`compiled()`: compiled when numba imports, else as Python), and the compiled --direct engine
 (sim_plant.direct_jit) calls the same compiled function inside its loop: one physics, two callers.
 
 A mode (contact in -1/0/+1, friction in -1/+1 slipping, STICK, FREE) is the index
@@ -17,11 +17,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-try:
-    import numba
-except ImportError:  # HubPlant runs these functions as plain Python
-    numba = None
 
 FREE, STICK = 2, 0  # friction modes besides slip +1 / -1
 DECIDE = 3  # a guard's target friction: decided at the event (stick or slip the other way)
@@ -227,15 +222,23 @@ def step(z, mi, tau, dt, F, G, GT, TOL, NG, TC, TF, HROW, HSUB, E, LAD, NL, INTS
 
 
 _command = drive_command
-if numba is not None:  # compiled, each calling the others compiled (HubPlant and direct_jit call these)
-    _jit = numba.njit(cache=True)
-    _command = _jit(drive_command)
-    set_held = _jit(set_held)
-    decide = _jit(decide)
-    enter = _jit(enter)
-    powers = _jit(powers)
-    taylor = _jit(taylor)
-    propagate = _jit(propagate)
-    locate = _jit(locate)
-    advance = _jit(advance)
-    step = _jit(step)
+_compiled = None
+
+
+def compiled():
+    """`step` compiled with numba, each function it calls compiled too (numba is imported here, on
+    the first call, not with the module: a run without a real hub does not pay for it); without
+    numba the plain `step`."""
+    global _compiled, _command, set_held, decide, enter, powers, taylor, propagate, locate, advance
+    if _compiled is None:
+        try:
+            import numba
+        except ImportError:
+            _compiled = step
+            return step
+        jit = numba.njit(cache=True)
+        _command = jit(drive_command)
+        set_held, decide, enter, powers, taylor, propagate, locate, advance = (jit(f) for f in (
+            set_held, decide, enter, powers, taylor, propagate, locate, advance))
+        _compiled = jit(step)
+    return _compiled

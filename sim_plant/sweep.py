@@ -32,7 +32,7 @@ class Case:
     noise: float = 0.0  # Gaussian noise on every f sample, in f's unit
     torque_limit: float = 10.0
     seed: int = 0
-    hub: HubConfig = HubConfig()  # the hub motor's effects: any on, the case runs on the firmware object
+    hub: HubConfig = HubConfig()  # the hub motor's effects: any on, the case runs in the compiled direct engine (sim_plant.direct_jit)
 
     def __post_init__(self) -> None:
         # the firmware's own rules for the gains, rate, setpoint and torque limit it would run with
@@ -73,17 +73,28 @@ def run_batch(cases: Sequence[Case], duration_s: float, model: str = "amm", mode
               progress: Callable[[float], None] | None = None, kernel: str = "auto") -> list[dict]:
     """Simulate every case for duration_s; returns one metrics dict per case (plus 'faulted').
 
-    kernel: 'jit' (the compiled kernels, numba), 'firmware' (the firmware object, case by case:
-    the reference, hundreds of times slower), or 'auto' (jit when numba imports)."""
+    kernel: 'jit' (the compiled kernels, numba: the sweep kernels for cases with the ideal hub,
+    the compiled direct engine case by case for the others), 'firmware' (the firmware object,
+    case by case: the reference, hundreds of times slower), or 'auto' (jit when numba imports)."""
     from . import sweep_jit
 
     if kernel == "jit" and sweep_jit.numba is None:
         raise RuntimeError("kernel='jit' needs numba (pip install numba)")
-    if kernel == "jit" and not all(c.hub.ideal for c in cases):
-        raise RuntimeError("kernel='jit' models the ideal hub; cases with [hub] effects run on kernel='firmware' (or 'auto')")
-    if kernel == "firmware" or sweep_jit.numba is None or not all(c.hub.ideal for c in cases):
+    if kernel == "firmware" or sweep_jit.numba is None:
         return _run_firmware(list(cases), duration_s, model, modes, elements, progress)
-    return _run_jit(list(cases), duration_s, model, modes, elements, progress)
+    ideal = [i for i, c in enumerate(cases) if c.hub.ideal]
+    if len(ideal) == len(cases):
+        return _run_jit(list(cases), duration_s, model, modes, elements, progress)
+    out: list = [None] * len(cases)  # the ideal hub's cases in the sweep kernels, the others one by one in the direct one
+    if ideal:
+        for i, r in zip(ideal, _run_jit([cases[i] for i in ideal], duration_s, model, modes, elements, None)):
+            out[i] = r
+    real = [i for i in range(len(cases)) if out[i] is None]
+    for j, i in enumerate(real):
+        out[i] = _run_compiled(cases[i], duration_s, model, modes, elements)
+        if progress:
+            progress((len(ideal) + j + 1) / len(cases))
+    return out
 
 
 def _one_wiring(shared: bool, C: np.ndarray, D: np.ndarray) -> bool:
@@ -122,6 +133,30 @@ def case_config(c: Case):
 
     return FirmwareConfig(rate_hz=c.rate_hz, gains=Gains(c.kp, c.kv, c.channels), limits=Limits(c.torque_limit), theta_f_rad=c.theta_f,
                           zero_window_s=0.0)
+
+
+def _noise(c: Case, ticks: int, nch: int) -> np.ndarray | None:
+    """The noise _run_firmware's sensor adds, tick by tick and channel by channel: the case's
+    seed's numpy stream, drawn in the same order (a block of draws is the draws one by one)."""
+    if c.noise <= 0:
+        return None
+    return c.noise * np.random.default_rng(c.seed).standard_normal((ticks, nch))
+
+
+def _run_compiled(c: Case, duration_s, model, modes, elements) -> dict:
+    """One case in the compiled direct engine (sim_plant.direct_jit: every hub effect, HubPlant's
+    own step), with _run_firmware's noise; a case the engine declines (a tick off the healthy
+    path) runs on the firmware object."""
+    from .direct_jit import run_direct_compiled
+    from .trajectory import metrics
+
+    cfg = case_config(c)
+    ticks = int(round(duration_s * c.rate_hz))
+    got = run_direct_compiled(build_model(c.params, model, modes, elements), cfg, duration_s, hub=c.hub,
+                              noise=_noise(c, ticks, len(c.channels)))
+    if got is None:
+        return _run_firmware([c], duration_s, model, modes, elements, None)[0]
+    return {**metrics(got), "faulted": False}
 
 
 def _run_firmware(cases, duration_s, model, modes, elements, progress):
