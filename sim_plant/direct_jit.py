@@ -36,7 +36,7 @@ except ImportError:  # the firmware object serves
 
 
 def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, ticks, X, TAU, INT, keep, m, TIP, S0, H, quantum, slew,
-            hub, NZ):
+            hub, NZ, drift):
     """With keep: X[k] = state at tick k, TAU[k] = torque applied over tick k, INT[k] = accumulators
     used at tick k.  Without: nothing per tick is kept, and the metrics' state m (sim_plant.metrics)
     observes every tick and the final state (V from the plant's energy, x' H x with H = diag(K, M)/2,
@@ -52,7 +52,12 @@ def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, t
     NETS[mode] is the net hub torque's row in s (an acceleration channel's feedthrough).
 
     NZ: empty, or the sensor noise per tick and channel, added to what the firmware reads (the
-    sweep's noisy cases: the very numbers its firmware object's sensor would draw)."""
+    sweep's noisy cases: the very numbers its firmware object's sensor would draw).
+
+    drift = (ticks per block, the still velocity, each channel's drift_limit_f): the firmware's
+    drift watch (firmware_model.zeroing.Zeroing.watch: the mean of each block of samples with the
+    hub still), summed as it sums; a block whose mean would take a channel out of service ends
+    the run off the healthy path (a stuck hub is still, its beam may ring)."""
     (on, z0, mi, XI, ENC, NETS, F, G, GT, TOL, NG, TC, TF, HROW, HSUB, E, LAD, NL, INTS, REALS, AMPS, HARMS,
      SEG_MODE, SEG_S, SEG_Z) = hub
     n2 = x0.shape[0]
@@ -73,6 +78,9 @@ def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, t
     fprev = np.zeros(nch)
     th_prev = 0.0
     thd_prev = 0.0
+    d_ticks, still, d_limit = drift
+    d_sum = np.zeros(nch)
+    d_count = 0
     for k in range(ticks):
         for i in range(n2):
             xs[i] = s[XI[i]]
@@ -87,6 +95,20 @@ def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, t
                 f[j] = f[j] + NZ[k, j]
             if not (np.isfinite(f[j]) and abs(f[j]) <= range_f[j]):
                 return k
+        if abs(thd) > still:  # the drift watch (Zeroing.watch): a moving hub discards the block
+            if d_count:
+                d_sum[:] = 0.0
+                d_count = 0
+        else:
+            for j in range(nch):
+                d_sum[j] += f[j]
+            d_count += 1
+            if d_count >= d_ticks:
+                for j in range(nch):
+                    if abs(d_sum[j] / d_count) > d_limit[j]:
+                        return k
+                d_sum[:] = 0.0
+                d_count = 0
         if k == 0:
             step = 0.0  # the first sample since arming primes the increment
         elif by_increment:
@@ -171,6 +193,13 @@ def in_scope(config: FirmwareConfig, x0: np.ndarray | None = None, hub: HubConfi
     return kernel is not None and config.limits.torque_limit_nm is not None and (at_rest or config.zero_ticks == 0)
 
 
+def drift_watch(config: FirmwareConfig) -> tuple:
+    """The kernel's drift argument: the firmware's drift block (Firmware: drift_window_s at the
+    rate), its still velocity and each channel's drift_limit_f."""
+    ticks = max(1, int(round(config.drift_window_s * config.rate_hz)))
+    return ticks, float(config.zero_max_velocity_rad_s), np.array([c.drift_limit_f for c in config.gains.channels], dtype=float)
+
+
 def _no_hub(n: int, net: np.ndarray) -> tuple:
     """The kernel's hub argument for the ideal hub or one of linear effects (s = [p, u]): x = s[:2n],
     the encoder on the hub, the net torque's one row; HubPlant's arrays unused (of their types)."""
@@ -237,7 +266,8 @@ def _run(model: PlantModel, config: FirmwareConfig, duration_s: float, x0: np.nd
     bad = kernel(AB, C, d, g.kp_nm_per_rad, g.kv_nms_per_rad, kf, range_f, config.theta_f_rad, float(config.limits.torque_limit_nm),
                  dt, config.accumulation == "increment", x_init, ticks, X, tau, I, keep, m, TIP / L, S0, H,
                  float(hub.torque_quantum_nm), float(hub.torque_slew_nm_per_s), hub_args,
-                 np.zeros((0, nch)) if noise is None else np.ascontiguousarray(noise, dtype=float).reshape(ticks, nch))
+                 np.zeros((0, nch)) if noise is None else np.ascontiguousarray(noise, dtype=float).reshape(ticks, nch),
+                 drift_watch(config))
     if bad >= 0:
         return None
     return X, tau, I, m, ticks

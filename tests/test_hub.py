@@ -237,16 +237,55 @@ def test_the_rig_on_the_bus_and_direct_step_the_same_hub_plant(effect):
     assert abs(bus.trajectory.theta[-1] - direct.trajectory.theta[-1]) < 5e-3
 
 
-def test_sweep_cases_with_a_real_hub_run_as_run_direct():
-    c = Case(hub=REAL)
-    got = run_batch([c], 1.0, kernel="auto")[0]
-    want = run_direct(MODEL, case_config(c), 1.0, hub=REAL)
+@pytest.mark.parametrize("noise", [0.0, 0.01])
+def test_sweep_cases_with_a_real_hub_run_as_run_direct(noise):
+    """A case with a real hub runs in the compiled direct engine (kernel "auto" and "jit"), its noise
+    the very draws the firmware object's sensor makes: the metrics are run_direct's, to the bit."""
+    c = Case(hub=REAL, noise=noise, seed=7)
+    rng = np.random.default_rng(c.seed)
+
+    def sensor(theta, thetadot, f):
+        return theta, thetadot, tuple(v + noise * rng.standard_normal() for v in f)
+
+    want = run_direct(MODEL, case_config(c), 1.0, hub=REAL, sensor=sensor if noise else None)
     from sim_plant.trajectory import metrics
 
     m = metrics(want.trajectory)
-    assert all(got[k] == m[k] for k in m)
-    with pytest.raises(RuntimeError, match="ideal hub"):
-        run_batch([c], 1.0, kernel="jit")
+    from sim_plant.direct_jit import run_direct_compiled
+    from sim_plant.sweep import _noise
+
+    assert run_direct_compiled(MODEL, case_config(c), 1.0, hub=REAL, noise=_noise(c, 1000, 1)) is not None  # (compiled, not declined)
+    for kernel in ("auto", "jit", "firmware"):
+        got = run_batch([c], 1.0, kernel=kernel)[0]
+        assert all(got[k] == m[k] for k in m), kernel
+    both = run_batch([Case(), c], 1.0, kernel="jit")  # the ideal case in the sweep kernels, the other in the direct engine
+    assert all(both[1][k] == m[k] for k in m) and both[0] == run_batch([Case()], 1.0, kernel="jit")[0]
+
+
+def test_hubplant_steps_as_plain_python_without_numba():
+    """numba is optional: without it HubPlant runs hub_kernel's functions as Python, the same
+    arithmetic (a fresh interpreter where `import numba` fails, against this one's compiled step)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['numba'] = None\n"
+            "import math, numpy as np\n"
+            "from flexrig.rigfile import load_rig\n"
+            "from sim_plant import BeamParams, build_model\n"
+            "from sim_plant import hub_kernel\n"
+            "from sim_plant.hub import HubPlant\n"
+            "p = HubPlant(build_model(BeamParams(), 'amm', 4), load_rig('examples/real-hub.toml').hub)\n"
+            "for k in range(500): p.step(1.2 * math.sin(2 * math.pi * 1.5 * k * 1e-3), 1e-3)\n"
+            "assert hub_kernel.compiled() is hub_kernel.step\n"
+            "print(repr(p.z.tolist()), p.events)\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    z_txt, events = out.stdout.strip().rsplit(" ", 1)
+    p = HubPlant(MODEL, REAL)
+    for k in range(500):
+        p.step(1.2 * math.sin(2 * math.pi * 1.5 * k * 1e-3), 1e-3)
+    assert int(events) == p.events > 10
+    np.testing.assert_allclose(np.array(eval(z_txt)), p.z, rtol=0, atol=1e-12)
 
 
 # ---- accuracy against solve_ivp with event detection ----------------------------------------------
@@ -294,10 +333,20 @@ def test_bad_hub_keys_are_one_line_and_exit_2(text, needle, tmp_path, capsys):
     assert code == 2 and len(err) == 1 and needle in err[0] and "[hub]" in err[0], err
 
 
-def test_the_compiled_engine_refuses_a_real_hub(capsys):
-    code = main(["sim", "--direct", "--engine", "compiled", "--rig", str(ROOT / "examples" / "real-hub.toml"), "--duration", "0.01"])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1 and "linear effects only" in err[0]
+def test_the_compiled_engine_runs_the_real_hub(capsys):
+    """--engine compiled takes every hub effect, and its summary is the firmware object's."""
+    import json
+
+    args = ["sim", "--direct", "--rig", str(ROOT / "examples" / "real-hub.toml"), "--duration", "1", "--json", "--engine"]
+    assert main(args + ["compiled"]) == 0
+    fast = json.loads(capsys.readouterr().out)
+    assert main(args + ["firmware"]) == 0
+    ref = json.loads(capsys.readouterr().out)
+    assert fast["engine"] == "compiled" and ref["engine"] == "firmware"
+    for k in ("theta_settle_s", "tip_settle_s", "tip_overshoot_pct", "peak_base_strain", "peak_torque", "final_theta_error"):
+        assert fast[k] == ref[k], k
+    args[-3] = "5"  # 5000 ticks: auto takes the compiled engine for such a hub (flexrig.cli.HUB_COMPILED_MIN_TICKS)
+    assert main(args + ["auto"]) == 0 and json.loads(capsys.readouterr().out)["engine"] == "compiled"
 
 
 def test_hub_config_refuses_absurd_values():
