@@ -333,6 +333,34 @@ def bench_lockstep(seconds: float) -> dict:
     return out
 
 
+def bench_hub_direct(seconds: float) -> dict:
+    """`--direct` on examples/real-hub.toml (every hub effect on): the compiled engine beside the
+    firmware object on HubPlant, interleaved runs, medians of simulated seconds per wall second."""
+    from pathlib import Path
+
+    from sim_plant.direct_jit import in_scope, run_direct_compiled
+
+    from .simrun import make_model
+
+    rig = load_rig(Path(__file__).resolve().parents[1] / "examples" / "real-hub.toml")
+    model = make_model(rig)
+    out = {"hub_direct_engine": "firmware"}
+    rates: dict = {"compiled": [], "firmware": []}
+    compiled = in_scope(rig.firmware, hub=rig.hub) and run_direct_compiled(model, rig.firmware, 0.01, hub=rig.hub) is not None  # (compile)
+    for _ in range(3):
+        for name in ("compiled", "firmware") if compiled else ("firmware",):
+            t0 = time.perf_counter()
+            if name == "compiled":
+                run_direct_compiled(model, rig.firmware, seconds, hub=rig.hub)
+            else:
+                run_direct(model, rig.firmware, seconds, hub=rig.hub, history=False)
+            rates[name].append(seconds / (time.perf_counter() - t0))
+    out["hub_direct_rtf_firmware"] = float(np.median(rates["firmware"]))
+    if compiled:
+        out.update(hub_direct_engine="compiled", hub_direct_rtf_compiled=float(np.median(rates["compiled"])))
+    return out
+
+
 def bench_cia402(seconds: float) -> dict:
     """The CiA 402 profile: its bus load (flexrig's frames less the two it replaces, plus SYNC, the
     mapped PDOs every period and the heartbeat, with the same worst-case stuffing) at each bit
@@ -561,6 +589,7 @@ def run(quick: bool) -> dict:
     out.update(bench_target(0.5 if q else 2.0))
     out.update(bench_lockstep(2.0 if q else 10.0))
     out.update(bench_zoh(1.0 if q else 10.0))
+    out.update(bench_hub_direct(2.0 if q else 10.0))
     out["bus_load_pct"] = {str(b): round(bus_load(Codec(), b)["percent"], 2) for b in (125_000, 250_000, 500_000, 1_000_000)}
     out.update(bench_cia402(1.0 if q else 5.0))
     out.update(bench_sweep(200 if q else 1000, 1.0 if q else 10.0))
@@ -587,6 +616,7 @@ def format_table(r: dict) -> str:
          f"firmware object {r['lockstep_rtf_direct_firmware']:.1f}x"),
         ("plant stepping, ZOH vs RK45", f"{r['zoh_speedup_vs_rk45']:.0f}x faster, err {r['zoh_max_err']:.1e} rad", f"RK45 err {r['rk45_max_err']:.1e} rad"),
         ("plant step, real hub (every effect)", f"{r['hub_step_us']:.1f} us", f"ideal hub's exact ZOH {r['hub_baseline_zoh_step_us']:.1f} us"),
+        ("direct, real hub (every effect)", hub_direct(r), f"firmware object on HubPlant {r['hub_direct_rtf_firmware']:.1f}x (same runs, interleaved)"),
         ("bus load at 1 Mbit/s", f"{r['bus_load_pct']['1000000']} %", "limit 50 %"),
         ("CiA 402 profile: bus load at 1 Mbit/s", f"{r['cia402_bus_load_pct']['1000000']} %", "SYNC + RPDO1 + TPDO1 + TPDO2 at 1 kHz, heartbeat; limit 50 %"),
         ("CiA 402 profile: lockstep over the bus", f"{r['lockstep_rtf_bus_cia402']:.1f}x real time",
@@ -605,6 +635,13 @@ def format_table(r: dict) -> str:
     ]
     w = max(len(a) for a, *_ in rows)
     return "\n".join(f"{a:{w}s}  {b:38s}  {c}" for a, b, c in rows) + f"\nprivileges in force: {r['rt_privileges']}"
+
+
+def hub_direct(r: dict) -> str:
+    if r["hub_direct_engine"] != "compiled":
+        return "compiled engine not run (numba missing)"
+    rtf, base = r["hub_direct_rtf_compiled"], r["hub_direct_rtf_firmware"]
+    return f"{rtf:.0f}x real time (compiled), {rtf / base:.0f}x the firmware object"
 
 
 def c_rows(r: dict) -> list[tuple[str, str, str]]:

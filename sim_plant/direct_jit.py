@@ -17,6 +17,8 @@ The law's arithmetic is not written here: the kernel compiles firmware_model.law
 ones law.control_step calls, in the same order, without fastmath."""
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from firmware_model import FirmwareConfig, law
@@ -210,6 +212,13 @@ def _no_hub(n: int, net: np.ndarray) -> tuple:
             np.zeros(6, i), np.zeros(6), np.zeros(0, f), np.zeros(0, f), np.zeros(0, i), np.zeros(0), np.zeros((0, 1)))
 
 
+@functools.lru_cache(maxsize=32)
+def _at_rest(model: PlantModel, hub: HubConfig, dt: float) -> tuple[np.ndarray, tuple]:
+    """plant_arrays from rest, kept for the next run of the same model, hub and tick (a sweep's
+    cases share them; the kernel copies the state it starts from and writes none of them)."""
+    return plant_arrays(model, hub, dt)
+
+
 def plant_arrays(model: PlantModel, hub: HubConfig, dt: float, x0: np.ndarray | None = None) -> tuple[np.ndarray, tuple]:
     """(AB, the kernel's hub argument): the exact ZOH on [x, u] for the ideal hub, HubPlant's
     linear step for a hub of linear effects (hub.linear_arrays), else HubPlant's arrays for
@@ -242,7 +251,7 @@ def _run(model: PlantModel, config: FirmwareConfig, duration_s: float, x0: np.nd
     ticks = int(round(duration_s * config.rate_hz))
     if ticks < 1:
         return None
-    AB, hub_args = plant_arrays(model, hub, dt, x0)
+    AB, hub_args = plant_arrays(model, hub, dt, x0) if x0 is not None and np.any(x0) else _at_rest(model, hub, dt)
     maps = channel_outputs(model, config)
     n, n2, nch = model.n_dof, 2 * model.n_dof, len(maps)
     C = np.array([m.C for m in maps], dtype=float).reshape(nch, n2)

@@ -8,6 +8,7 @@ sensors (proven equal by a test):
 Metrics are accumulated online (O(cases) memory), with their one definition (sim_plant.metrics)."""
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -143,6 +144,12 @@ def _noise(c: Case, ticks: int, nch: int) -> np.ndarray | None:
     return c.noise * np.random.default_rng(c.seed).standard_normal((ticks, nch))
 
 
+@functools.lru_cache(maxsize=32)
+def _model(params: BeamParams, model: str, modes: int, elements: int):
+    """One model per plant for the cases that share it (and so their hub's arrays: direct_jit's cache)."""
+    return build_model(params, model, modes, elements)
+
+
 def _run_compiled(c: Case, duration_s, model, modes, elements) -> dict:
     """One case in the compiled direct engine (sim_plant.direct_jit: every hub effect, HubPlant's
     own step), with _run_firmware's noise; a case the engine declines (a tick off the healthy
@@ -152,7 +159,7 @@ def _run_compiled(c: Case, duration_s, model, modes, elements) -> dict:
 
     cfg = case_config(c)
     ticks = int(round(duration_s * c.rate_hz))
-    got = run_direct_compiled(build_model(c.params, model, modes, elements), cfg, duration_s, hub=c.hub,
+    got = run_direct_compiled(_model(c.params, model, modes, elements), cfg, duration_s, hub=c.hub,
                               noise=_noise(c, ticks, len(c.channels)))
     if got is None:
         return _run_firmware([c], duration_s, model, modes, elements, None)[0]

@@ -9,7 +9,8 @@ KEYS = ["tick_us_median", "tick_us_p99", "rt_period_err_us_p99", "rt_baseline_pe
         "sweep_case_ticks_per_s", "sim_peak_rss_mb", "identify_s", "tune_s",
         # the baselines beside them
         "tick_baseline_same_work_us_p99", "tick_host_ref_us_median", "lockstep_rtf_bus_stock_virtual", "lockstep_rtf_direct_firmware",
-        "cia402_bus_load_pct", "lockstep_rtf_bus_cia402", "lockstep_rtf_bus_flexrig_profile", "identify_one_simulation_s", "tune_plain_sweep_s"]
+        "cia402_bus_load_pct", "lockstep_rtf_bus_cia402", "lockstep_rtf_bus_flexrig_profile", "identify_one_simulation_s", "tune_plain_sweep_s",
+        "hub_direct_rtf_compiled", "hub_direct_rtf_firmware"]
 
 
 def test_bench_quick_reports_every_key():
@@ -22,6 +23,7 @@ def test_bench_quick_reports_every_key():
     assert out["zoh_max_err"] < out["rk45_max_err"]  # exact stepping is more accurate than RK45 at rtol 1e-6
     assert set(out["rt_privileges"]) == {"sched_fifo", "mlockall", "gil_switch_interval_s", "gc_frozen", "gc_disabled"}
     assert out["lockstep_direct_engine"] == "compiled"  # numba is in the test extras, and the paper's case is in scope
+    assert out["hub_direct_engine"] == "compiled"  # and so is the real hub's
     assert out["tick_state"] == "RUNNING" and out["tick_faults"] == "0"  # the timed ticks were real control ticks
     if "tick_c_unavailable" not in out:  # the C firmware's figures, where a C compiler is
         for k in ["tick_c_us_median", "tick_c_us_p99", "tick_c_core_us_median", "tick_c_baseline_same_work_us_p99", "rt_c_compute_us_p99",
