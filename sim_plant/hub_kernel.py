@@ -49,6 +49,60 @@ def drive_command(tau: float, prev: float, quantum_nm: float, slew_nm_per_s: flo
     return u
 
 
+# The products.  As Python, numpy's (BLAS); compiled, plain loops (numba's BLAS calls cost more than
+# these 15 x 15 products, and a loaded machine's BLAS threads spin): one order of summation each way.
+def mv(A, x):
+    return A @ x
+
+
+def vm(x, A):
+    return x @ A
+
+
+def mm(A, B):
+    return A @ B
+
+
+def dot(a, b):
+    return a @ b
+
+
+def _mv_loops(A, x):
+    out = np.zeros(A.shape[0])
+    for i in range(A.shape[0]):
+        acc = 0.0
+        for j in range(A.shape[1]):
+            acc += A[i, j] * x[j]
+        out[i] = acc
+    return out
+
+
+def _vm_loops(x, A):
+    out = np.zeros(A.shape[1])
+    for i in range(A.shape[0]):
+        xi = x[i]
+        for j in range(A.shape[1]):
+            out[j] += xi * A[i, j]
+    return out
+
+
+def _mm_loops(A, B):
+    out = np.zeros((A.shape[0], B.shape[1]))
+    for i in range(A.shape[0]):
+        for k in range(A.shape[1]):
+            a = A[i, k]
+            for j in range(B.shape[1]):
+                out[i, j] += a * B[k, j]
+    return out
+
+
+def _dot_loops(a, b):
+    acc = 0.0
+    for i in range(a.shape[0]):
+        acc += a[i] * b[i]
+    return acc
+
+
 def set_held(z, mi, INTS, REALS, AMPS, HARMS):
     """The torques held over the coming segment: cogging from the motor angle, friction by mode."""
     b = INTS[I_BODY]
@@ -80,7 +134,7 @@ def decide(z, contact, mi, INTS, REALS, AMPS, HARMS, HROW):
         return (contact + 1) * 4 + (2 if v > 0 else 0)
     set_held(z, mi, INTS, REALS, AMPS, HARMS)
     stick = (contact + 1) * 4 + STICK + 1
-    hz = HROW[stick] @ z
+    hz = dot(HROW[stick], z)
     if abs(hz) <= REALS[R_STATIC]:
         return stick
     return (contact + 1) * 4 + (0 if hz > 0 else 2)
@@ -110,7 +164,7 @@ def taylor(z, F):
     T = np.empty((TAYLOR + 1, z.shape[0]))
     T[0] = z
     for i in range(1, TAYLOR + 1):
-        T[i] = (F @ T[i - 1]) / i
+        T[i] = mv(F, T[i - 1]) / i
     return T
 
 
@@ -120,9 +174,9 @@ def propagate(z, r, h, LAD, L, F):
     for j in range(1, L + 1):
         step = h / 2.0 ** j
         if r >= step:
-            z = LAD[j] @ z
+            z = mv(LAD[j], z)
             r -= step
-    return powers(r) @ taylor(z, F)
+    return vm(powers(r), taylor(z, F))
 
 
 def locate(z0, G, GT, tol, s_max, h, LAD, L, F):
@@ -135,15 +189,15 @@ def locate(z0, G, GT, tol, s_max, h, LAD, L, F):
     for j in range(1, L + 1):
         step = h / 2.0 ** j
         if s + step <= s_max:
-            zt = LAD[j] @ z
-            if (G @ zt + tol).min() >= 0.0:
+            zt = mv(LAD[j], z)
+            if (mv(G, zt) + tol).min() >= 0.0:
                 z = zt
                 s = s + step
     rung = h / 2.0 ** L
     T = taylor(z, F)
-    GTT = T @ GT  # (order, guards)
+    GTT = mm(T, GT)  # (order, guards)
     span = min(rung, s_max - s)
-    if (powers(span) @ GTT + tol).min() >= 0.0:
+    if (vm(powers(span), GTT) + tol).min() >= 0.0:
         if s + span < s_max:
             span = rung  # (round-off between the rungs and the polynomial: fail at the rung's end)
         else:
@@ -151,12 +205,12 @@ def locate(z0, G, GT, tol, s_max, h, LAD, L, F):
     lo, hi = 0.0, span
     for _ in range(60):
         mid = 0.5 * (lo + hi)
-        if (powers(mid) @ GTT + tol).min() >= 0.0:
+        if (vm(powers(mid), GTT) + tol).min() >= 0.0:
             lo = mid
         else:
             hi = mid
-    zr = powers(lo) @ T
-    past = powers(hi) @ GTT + tol
+    zr = vm(powers(lo), T)
+    past = vm(powers(hi), GTT) + tol
     return True, s + lo, zr, int(np.argmin(past))
 
 
@@ -186,7 +240,7 @@ def step(z, mi, tau, dt, F, G, GT, TOL, NG, TC, TF, HROW, HSUB, E, LAD, NL, INTS
         set_held(z, mi, INTS, REALS, AMPS, HARMS)
         ng = NG[mi]
         if ng > 0 and events < MAX_EVENTS:
-            g0 = G[mi] @ z + TOL[mi]
+            g0 = mv(G[mi], z) + TOL[mi]
             if g0.min() < 0.0:  # the new command (or a held torque) changes the mode now
                 row = int(np.argmin(g0))
                 mi = enter(z, mi, TC[mi, row], TF[mi, row], INTS, REALS, AMPS, HARMS, HROW)
@@ -197,12 +251,12 @@ def step(z, mi, tau, dt, F, G, GT, TOL, NG, TC, TF, HROW, HSUB, E, LAD, NL, INTS
             z1 = propagate(z, left, h, LAD[mi], NL[mi], F[mi])
             h = left
         else:
-            z1 = E[mi] @ z
+            z1 = mv(E[mi], z)
         if ng == 0:
             nseg = advance(z, z1, h, mi, INTS, nseg, SEG_MODE, SEG_S, SEG_Z)
             left -= h
             continue
-        g1 = G[mi] @ z1 + TOL[mi]
+        g1 = mv(G[mi], z1) + TOL[mi]
         if g1.min() >= 0.0 or events >= MAX_EVENTS:
             if events >= MAX_EVENTS and g1.min() < 0.0:
                 capped += 1
@@ -229,7 +283,7 @@ def compiled():
     """`step` compiled with numba, each function it calls compiled too (numba is imported here, on
     the first call, not with the module: a run without a real hub does not pay for it); without
     numba the plain `step`."""
-    global _compiled, _command, set_held, decide, enter, powers, taylor, propagate, locate, advance
+    global _compiled, _command, set_held, decide, enter, powers, taylor, propagate, locate, advance, mv, vm, mm, dot
     if _compiled is None:
         try:
             import numba
@@ -238,6 +292,7 @@ def compiled():
             return step
         jit = numba.njit(cache=True)
         _command = jit(drive_command)
+        mv, vm, mm, dot = (jit(f) for f in (_mv_loops, _vm_loops, _mm_loops, _dot_loops))
         set_held, decide, enter, powers, taylor, propagate, locate, advance = (jit(f) for f in (
             set_held, decide, enter, powers, taylor, propagate, locate, advance))
         _compiled = jit(step)
