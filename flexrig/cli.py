@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from .errors import Interrupted, UsageError
+from .outputs import command_outputs
 
 EXIT_USAGE = 2
 
@@ -863,7 +864,8 @@ def main(argv: list[str] | None = None) -> int:
         a = build_parser().parse_args(argv)
         a.argv = list(argv if argv is not None else sys.argv[1:])[1:]
         prog = f"flexrig {a.command}"
-        return a.func(a)
+        with command_outputs():
+            return a.func(a)
     except KeyboardInterrupt as e:
         stop = e if isinstance(e, Interrupted) else Interrupted(signal.SIGINT)
         print(("\n" if _partial_line[0] else "") + f"{prog}: interrupted by {signal.Signals(stop.signum).name}", file=sys.stderr)

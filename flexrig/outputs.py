@@ -18,18 +18,45 @@ def _why(e: OSError) -> str:
     return f"{e.strerror or e}{where}"
 
 
+_made: list[list[Path]] = []  # the folders output_dir created for this command, deepest first
+
+
 def output_dir(path: str | Path, option: str) -> Path:
-    """Create the folder (and its parents) and prove a file can be written in it."""
+    """Create the folder (and its parents) and prove a file can be written in it.  A command that
+    then fails leaves none of the folders it created behind empty (command_outputs)."""
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise UsageError(f"{option} {p}: is a file, not a folder")
+    new = [q for q in (p, *p.parents) if not q.exists()]
     try:
         p.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=p):
             pass
     except OSError as e:
         raise UsageError(f"{option} {p}: cannot write a folder there: {_why(e)}") from None
+    finally:
+        if new:
+            _made.append(new)
     return p
+
+
+@contextmanager
+def command_outputs():
+    """Around one command: if it fails (an error, an interrupt), the folders output_dir created for
+    it that are still empty are removed; a folder with anything in it stays."""
+    _made.clear()
+    try:
+        yield
+    except BaseException:
+        while _made:
+            for q in _made.pop():
+                try:
+                    q.rmdir()  # (only an empty folder)
+                except OSError:
+                    break
+        raise
+    finally:
+        _made.clear()
 
 
 def output_file(path: str | Path, option: str) -> Path:

@@ -120,9 +120,13 @@ def test_the_identified_rig_file_loads_with_the_fitted_plant_and_its_uncertainti
 
 def test_a_log_without_a_release_is_refused_naming_it(tmp_path, capsys):
     run_experiments(load_rig(None), parse_experiment("step:duration=0.5"), tmp_path / "step.log")
-    assert main(["identify", str(tmp_path / "step.log"), "--out", str(tmp_path / "o")]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "lacks a release experiment" in err and "flexrig ctl experiment release" in err
+    (tmp_path / "kept").mkdir()
+    for out in (tmp_path / "o" / "deeper", tmp_path / "kept"):
+        assert main(["identify", str(tmp_path / "step.log"), "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "lacks a release experiment" in err and "flexrig ctl experiment release" in err
+    assert not (tmp_path / "o").exists()  # the refusal leaves no empty folder of its own making behind
+    assert (tmp_path / "kept").is_dir()  # and removes none it did not make
 
 
 def test_a_log_of_a_regulation_run_is_refused_naming_both_experiments(tmp_path, capsys):

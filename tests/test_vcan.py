@@ -86,26 +86,48 @@ def wait_for_firmware(timeout_s: float = SLOW) -> dict:
         bus.shutdown()
 
 
+def wait_for_boot_up(node_id: int, timeout_s: float = SLOW) -> None:
+    """A CANopen drive's boot-up message (0x700 + node, one byte 0): the drive is powered and
+    listening.  An operator powers the drive before starting the master; the master's own wait
+    for it (BOOT_WAIT_S of wall time) is shorter than a Python process's start under emulation."""
+    bus = socketcan()
+    bus.set_filters([{"can_id": 0x700 + node_id, "can_mask": 0x7FF}])
+    deadline = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < deadline:
+            m = bus.recv(1.0)
+            if m is not None and bytes(m.data) == b"\x00":
+                return
+        pytest.fail(f"no boot-up message from node {node_id} within {timeout_s} s")
+    finally:
+        bus.shutdown()
+
+
 def ctl_arm():
     return subprocess.run([sys.executable, "-m", "flexrig", "ctl", "arm", "--json", "--timeout", "30", *IFACE],
                           capture_output=True, text=True, timeout=SLOW)
 
 
-def run_pair(tmp_path, rig_args=(), duration="2", rig_file=None):
+def run_pair(tmp_path, rig_args=(), duration="2", rig_file=None, boot_node=None):
     summary = tmp_path / "rig.json"
     file = ("--rig", rig_file) if rig_file else ()
     rig = flexrig("rig", *file, *IFACE, "--summary", str(summary), "--idle-exit", "20", "--log", str(tmp_path / "rig.log"), *rig_args)
-    fw = flexrig("firmware", *file, *IFACE, "--duration", duration, "--log", str(tmp_path / "fw.log"))
+    fw = None
     try:
+        if boot_node is not None:
+            wait_for_boot_up(boot_node)
+        fw = flexrig("firmware", *file, *IFACE, "--duration", duration, "--log", str(tmp_path / "fw.log"))
         wait_for_firmware()
         armed = ctl_arm()
-        assert armed.returncode == 0, armed.stdout + armed.stderr
+        if armed.returncode != 0:
+            fw.kill()
+            pytest.fail(f"arm: {armed.stdout}{armed.stderr}\nfirmware: {fw.communicate(timeout=SLOW)[1]}")
         assert json.loads(armed.stdout)["ConfigResult"] == "ACCEPTED"
         fw_out, fw_err = fw.communicate(timeout=SLOW)
         rig_out, rig_err = rig.communicate(timeout=SLOW)
     finally:
         for p in (rig, fw):
-            if p.poll() is None:
+            if p is not None and p.poll() is None:
                 p.kill()
     assert fw.returncode == 0, fw_err
     assert rig.returncode == 0, rig_err
@@ -160,7 +182,8 @@ def test_the_firmware_answers_on_vcan0_and_refuses_to_arm_without_inputs(vcan0, 
 def test_a_cia402_drive_on_vcan0_is_brought_up_regulates_and_is_left_disabled(vcan0, tmp_path):
     """examples/cia402.toml over the kernel's CAN: NMT, SDO and the PDO exchange of the simulated
     CiA 402 drive; at the end zero torque and disable voltage with their SYNCs, then pre-operational."""
-    fw, rig = run_pair(tmp_path, rig_file="examples/cia402.toml")
+    # the rig waits for the firmware from its boot-up: a process start (10-20 s emulated) and the bring-up
+    fw, rig = run_pair(tmp_path, ("--idle-exit", "60"), rig_file="examples/cia402.toml", boot_node=3)
     assert fw["final_state"] == "RUNNING" and fw["frames_dropped"] == 0
     assert abs(rig["final_theta_rad"] - 0.5) < 0.02 and rig["tip_overshoot_pct"] < 2.0
     assert rig["driver_status"] == 0x0240  # switch on disabled
