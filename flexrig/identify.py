@@ -20,8 +20,9 @@ The hub (issue 21): with the rig file's [hub] viscous friction set (a nonzero st
 too ([hub].viscous_friction_nms_per_rad); a hub with linear effects only (viscous friction, the
 motor's inertia, the current loop, the torque's resolution and slew) is simulated exactly by its
 own matrices (sim_plant.hub.linear_arrays, the drive's command by drive_command).  Coulomb friction,
-cogging and backlash are not fitted: the nonlinear HubPlant steps about 120 us per tick in Python,
-and the fit's hundreds of simulations of 10^4-tick records would take minutes; a start with any of
+cogging and backlash are not fitted: the fit solves each record's initial state and offsets
+linearly from the plant's free responses (variable projection), which a plant with stick and slip
+does not have (HubPlant's step itself is compiled now, sim_plant.hub_kernel); a start with any of
 them on is refused in one line (set them to 0 for the fit)."""
 from __future__ import annotations
 
