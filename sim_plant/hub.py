@@ -22,6 +22,10 @@ so the paper's figures are unchanged).  With any effect on, HubPlant steps the p
   start of each sub-step (or event) over it, as the drive's torque is over a tick: error first
   order in the sub-step.  A guard that leaves and re-enters within one sub-step is not seen.  The
   figure measured against solve_ivp with event detection is in docs/hub.md.
+* The step itself is sim_plant.hub_kernel.step on the arrays HubPlant precomputes here (every
+  mode's F, guards and targets; per tick length the sub-step's exponential and its ladder): one
+  definition, compiled with numba when it imports (the compiled --direct engine calls the same
+  function), plain Python without.
 * Energy: a held friction torque opposes a velocity that keeps its sign until the next event, the
   stick phase does no work, the contact spring stores 1/2 k pen^2 and its damper dissipates, so
   E(z) after a step <= E before + the drive's and the held cogging torque's work (`work_in`, by
