@@ -38,7 +38,7 @@ except ImportError:  # the firmware object serves
 
 
 def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, ticks, X, TAU, INT, keep, m, TIP, S0, H, quantum, slew,
-            hub, NZ, drift):
+            hub, NZ, watch):
     """With keep: X[k] = state at tick k, TAU[k] = torque applied over tick k, INT[k] = accumulators
     used at tick k.  Without: nothing per tick is kept, and the metrics' state m (sim_plant.metrics)
     observes every tick and the final state (V from the plant's energy, x' H x with H = diag(K, M)/2,
@@ -56,10 +56,13 @@ def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, t
     NZ: empty, or the sensor noise per tick and channel, added to what the firmware reads (the
     sweep's noisy cases: the very numbers its firmware object's sensor would draw).
 
-    drift = (ticks per block, the still velocity, each channel's drift_limit_f): the firmware's
-    drift watch (firmware_model.zeroing.Zeroing.watch: the mean of each block of samples with the
-    hub still), summed as it sums; a block whose mean would take a channel out of service ends
-    the run off the healthy path (a stuck hub is still, its beam may ring)."""
+    watch = (ticks per block, the still velocity, each channel's drift_limit_f, the plausible hub
+    angles lo, hi, max_hub_velocity_rad_s): the firmware's drift watch
+    (firmware_model.zeroing.Zeroing.watch: the mean of each block of samples with the hub still),
+    summed as it sums, and its plausibility bounds on the encoder's angle and velocity; a block
+    whose mean would take a channel out of service (a stuck hub is still, its beam may ring), or a
+    sample the firmware would call implausible (a motor-side encoder rebounding in the gear's
+    play), ends the run off the healthy path."""
     (on, z0, mi, XI, ENC, NETS, F, G, GT, TOL, NG, TC, TF, HROW, HSUB, E, LAD, NL, INTS, REALS, AMPS, HARMS,
      SEG_MODE, SEG_S, SEG_Z) = hub
     n2 = x0.shape[0]
@@ -80,7 +83,7 @@ def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, t
     fprev = np.zeros(nch)
     th_prev = 0.0
     thd_prev = 0.0
-    d_ticks, still, d_limit = drift
+    d_ticks, still, d_limit, th_lo, th_hi, v_max = watch
     d_sum = np.zeros(nch)
     d_count = 0
     for k in range(ticks):
@@ -88,7 +91,7 @@ def _kernel(AB, C, d, kp, kv, kf, range_f, theta_f, lim, dt, by_increment, x0, t
             xs[i] = s[XI[i]]
         th = s[ENC[0]]
         thd = s[ENC[1]]
-        if not (np.isfinite(th) and np.isfinite(thd)):
+        if not (np.isfinite(th) and np.isfinite(thd)) or not (th_lo <= th <= th_hi) or abs(thd) > v_max:
             return k
         tau_net = np.dot(NETS[mi], s)  # (dot products as numpy's: HubPlant.tau, OutputMap)
         for j in range(nch):  # f = C x + d tau_net (OutputMap)
@@ -195,11 +198,13 @@ def in_scope(config: FirmwareConfig, x0: np.ndarray | None = None, hub: HubConfi
     return kernel is not None and config.limits.torque_limit_nm is not None and (at_rest or config.zero_ticks == 0)
 
 
-def drift_watch(config: FirmwareConfig) -> tuple:
-    """The kernel's drift argument: the firmware's drift block (Firmware: drift_window_s at the
-    rate), its still velocity and each channel's drift_limit_f."""
+def watch_args(config: FirmwareConfig) -> tuple:
+    """The kernel's watch argument: the firmware's drift block (Firmware: drift_window_s at the
+    rate), its still velocity, each channel's drift_limit_f, and its plausible hub angle and velocity."""
     ticks = max(1, int(round(config.drift_window_s * config.rate_hz)))
-    return ticks, float(config.zero_max_velocity_rad_s), np.array([c.drift_limit_f for c in config.gains.channels], dtype=float)
+    lo, hi = config.limits.plausible_theta_rad
+    return (ticks, float(config.zero_max_velocity_rad_s), np.array([c.drift_limit_f for c in config.gains.channels], dtype=float),
+            float(lo), float(hi), float(config.limits.max_hub_velocity_rad_s))
 
 
 def _no_hub(n: int, net: np.ndarray) -> tuple:
@@ -276,7 +281,7 @@ def _run(model: PlantModel, config: FirmwareConfig, duration_s: float, x0: np.nd
                  dt, config.accumulation == "increment", x_init, ticks, X, tau, I, keep, m, TIP / L, S0, H,
                  float(hub.torque_quantum_nm), float(hub.torque_slew_nm_per_s), hub_args,
                  np.zeros((0, nch)) if noise is None else np.ascontiguousarray(noise, dtype=float).reshape(ticks, nch),
-                 drift_watch(config))
+                 watch_args(config))
     if bad >= 0:
         return None
     return X, tau, I, m, ticks

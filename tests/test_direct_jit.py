@@ -136,3 +136,15 @@ def test_declines_when_the_drift_watch_would_take_a_channel_out():
     assert any(r.faults & Fault.CHANNEL_DRIFT for r in ref.firmware.records)
     assert run_direct_compiled(make_model(RIG), cfg, 3.0, hub=REAL) is None
     assert run_direct_compiled(make_model(RIG), RIG.firmware, 3.0, hub=REAL) is not None
+
+
+def test_declines_where_the_firmware_would_call_the_encoder_implausible():
+    """The motor-side encoder rebounds in the gear's play at the step's start; with a
+    max_hub_velocity_rad_s below that rebound the firmware faults, and the kernel, which checks the
+    firmware's bounds on the encoder's angle and velocity, declines instead of running on."""
+    model = make_model(RIG)
+    peak = np.max(np.abs(run_direct_compiled(model, RIG.firmware, 0.5, hub=REAL).X[:, model.n_dof]))  # the hub's own velocity
+    slow = replace(RIG.firmware, limits=replace(RIG.firmware.limits, max_hub_velocity_rad_s=0.5 * peak))
+    ref = run_direct(model, slow, 0.5, hub=REAL)
+    assert ref.firmware.state.name != "RUNNING" and ref.firmware.faults & Fault.ENCODER_INVALID
+    assert run_direct_compiled(model, slow, 0.5, hub=REAL) is None

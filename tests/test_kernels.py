@@ -40,7 +40,7 @@ def direct(kernel, cfg):
     m = np.empty(metrics.SIZE)
     kernel(AB, C, d, g.kp_nm_per_rad, g.kv_nms_per_rad, np.array(g.kf), np.array([np.inf]), cfg.theta_f_rad, 3.0, dt, True,
            np.zeros(n2), ticks, X, tau, I, True, m, np.zeros(n2), np.zeros(n2), np.zeros((n2, n2)),
-           0.0, 0.0, direct_jit._no_hub(MODEL.n_dof, np.eye(n2 + 1)[n2]), np.zeros((0, len(maps))), direct_jit.drift_watch(cfg))  # (the ideal hub: the feedthrough is the held torque, no resolution or slew)
+           0.0, 0.0, direct_jit._no_hub(MODEL.n_dof, np.eye(n2 + 1)[n2]), np.zeros((0, len(maps))), direct_jit.watch_args(cfg))  # (the ideal hub: the feedthrough is the held torque, no resolution or slew)
     return tau[:ticks], I[:ticks]
 
 
