@@ -2,6 +2,7 @@
 127.0.0.1 (these machines have no vcan), armed by `flexrig ctl`; the hub settles at theta_f."""
 import csv
 import json
+import re
 import signal
 import socket
 import struct
@@ -185,11 +186,18 @@ def odrive_commands(log):
     return out
 
 
-def no_limit(tmp_path):
-    """examples/odrive.toml without its torque limit (a vendor driver gets no default one)."""
+def no_limit(tmp_path, rate_hz: float | None = None):
+    """examples/odrive.toml without its torque limit (a vendor driver gets no default one); with
+    rate_hz, at that loop rate."""
     p = tmp_path / "no-limit.toml"
-    p.write_text("\n".join(line for line in open("examples/odrive.toml").read().splitlines() if not line.startswith("torque_limit_nm")))
+    p.write_text("\n".join(line for line in at_rate("examples/odrive.toml", rate_hz).splitlines() if not line.startswith("torque_limit_nm")))
     return p
+
+
+def at_rate(rig_file: str, rate_hz: float | None) -> str:
+    """A rig file's text, its [run] rate_hz replaced when rate_hz is given."""
+    text = open(rig_file).read()
+    return text if rate_hz is None else re.sub(r"(?m)^rate_hz = .*$", f"rate_hz = {rate_hz!r}", text)
 
 
 def test_odrive_rig_and_firmware_processes_regulate_and_stop_in_idle(remote_bus, tmp_path):
@@ -212,8 +220,13 @@ def test_odrive_rig_and_firmware_processes_regulate_and_stop_in_idle(remote_bus,
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_odrive_firmware_without_a_torque_limit_refuses_to_arm_and_a_signal_stops_it_safely(remote_bus, tmp_path, sig):
-    rig = flexrig("rig", "--rig", "examples/odrive-factory.toml", "--realtime", *remote_bus, "--idle-exit", "30")
-    fw = flexrig("firmware", "--rig", str(no_limit(tmp_path)), "--realtime", *remote_bus, "--log", str(tmp_path / "fw.log"))
+    # Both free-running at 250 Hz: at 1 kHz the two real-time processes send about 2000 frames a
+    # second through the python-can-remote server, which on a loaded 2-core machine relays them
+    # seconds late (the arm's answer came 4-14 s after the request); regulation is not tested here.
+    factory = tmp_path / "factory.toml"
+    factory.write_text(at_rate("examples/odrive-factory.toml", 250.0))
+    rig = flexrig("rig", "--rig", str(factory), "--realtime", *remote_bus, "--idle-exit", "30")
+    fw = flexrig("firmware", "--rig", str(no_limit(tmp_path, 250.0)), "--realtime", *remote_bus, "--log", str(tmp_path / "fw.log"))
     with reaping(rig, fw):
         answering(remote_bus)
         r = ctl(remote_bus, "arm")
