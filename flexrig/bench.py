@@ -567,7 +567,7 @@ def run(quick: bool) -> dict:
     out.update(bench_identify(8.0 if q else 30.0))
     out.update(bench_tune())
     out.update(bench_rss(10.0))
-    out.update(bench_soak(*((15.0, 45.0) if q else (60.0, 600.0))))  # (the short run is past every buffer's filling: 10 s)
+    out.update(bench_soak(*((12.0, 24.0) if q else (60.0, 600.0))))  # (the short run is past every buffer's filling: 10 s)
     return out
 
 
@@ -601,7 +601,7 @@ def format_table(r: dict) -> str:
         ("memory growth, MB per simulated hour", f"sim {r['soak_sim_mb_per_hour']:.1f}, rig {r['soak_rig_mb_per_hour']:.1f}, "
          f"firmware {r['soak_firmware_mb_per_hour']:.1f}",
          f"peak RSS after {r['soak_short_s']:g} s / {r['soak_long_s']:g} s: sim {r['soak_sim_rss_mb']}, rig {r['soak_rig_rss_mb']}, "
-         f"firmware {r['soak_firmware_rss_mb']} MB; target < 5"),
+         f"firmware {r['soak_firmware_rss_mb']} MB; resolution {0.1 * 3600 / (r['soak_long_s'] - r['soak_short_s']):.1f} MB/h; target < 5"),
     ]
     w = max(len(a) for a, *_ in rows)
     return "\n".join(f"{a:{w}s}  {b:38s}  {c}" for a, b, c in rows) + f"\nprivileges in force: {r['rt_privileges']}"

@@ -6,7 +6,7 @@ import sys
 
 KEYS = ["tick_us_median", "tick_us_p99", "rt_period_err_us_p99", "rt_baseline_period_err_us_p99", "rt_missed", "rt_baseline_missed",
         "lockstep_rtf_bus", "lockstep_rtf_direct", "zoh_speedup_vs_rk45", "zoh_max_err", "rk45_max_err", "bus_load_pct",
-        "sweep_case_ticks_per_s", "sim_peak_rss_mb", "identify_s", "tune_s",
+        "sweep_case_ticks_per_s", "sim_peak_rss_mb", "identify_s", "tune_s", "soak_sim_mb_per_hour", "soak_rig_mb_per_hour", "soak_firmware_mb_per_hour",
         # the baselines beside them
         "tick_baseline_same_work_us_p99", "tick_host_ref_us_median", "lockstep_rtf_bus_stock_virtual", "lockstep_rtf_direct_firmware",
         "cia402_bus_load_pct", "lockstep_rtf_bus_cia402", "lockstep_rtf_bus_flexrig_profile", "identify_one_simulation_s", "tune_plain_sweep_s"]
