@@ -621,9 +621,15 @@ def cmd_tune(a) -> int:
         (out / "gains.toml").write_text(fragment(rig, res.chosen))
         write_report(out, rig, res, lim, argv)
     ch, own = res.chosen, res.own
+
+    def settle(c) -> float | None:  # the measured (worst-case) tip settling, feasible or not; None where it never settles
+        v = (c.worst if c.worst is not None else c.nominal).get("tip_settle_s", math.nan)
+        return round(v, 4) if math.isfinite(v) else None
+
     summ = {"kp": round(ch.kp, 5), "kv": round(ch.kv, 5), "kf": [round(k, 4) for k in ch.kf], "feasible": ch.feasible,
-            "tip_settle_s": round(ch.objective, 4), "rig_file_tip_settle_s": round(own.objective, 4),
-            "improvement_pct": round((own.objective - ch.objective) / own.objective * 100, 2) if math.isfinite(own.objective) else None,
+            "tip_settle_s": settle(ch), "rig_file_tip_settle_s": settle(own), "rig_file_feasible": own.feasible,
+            **({"rig_file_why": own.why} if not own.feasible else {}),
+            "improvement_pct": round((own.objective - ch.objective) / own.objective * 100, 2) if math.isfinite(own.objective) and ch.feasible else None,
             "plants": len(res.plants), "cases": res.cases, "sweep_s": round(res.sweep_s, 3), "firmware_dt_margin": round(res.firmware_margin, 4),
             "fragment": str(out / "gains.toml"), "report": str(out / "report.md")}
     print(json.dumps(summ) if a.json else "\n".join(f"{k:22s} {v}" for k, v in summ.items()))

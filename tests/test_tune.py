@@ -21,7 +21,26 @@ def _tune(*args: str) -> dict:
     with contextlib.redirect_stdout(buf):
         code = main(["tune", *args, "--json"])
     assert code == 0
-    return json.loads(buf.getvalue())
+    return _strict(buf.getvalue())
+
+
+def _strict(text: str) -> dict:
+    """JSON as any strict parser reads it: Infinity and NaN are not JSON."""
+    def refuse(name):
+        raise AssertionError(f"{name} in the summary")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_rig_file_gains_outside_the_limits_are_reported_as_such_in_strict_json(tmp_path):
+    # kf = 500 overshoots 0.54 %: under --max-overshoot 0.3 the rig file's gains are infeasible
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = main(["tune", "--max-overshoot", "0.3", "--out", str(tmp_path), "--json"])
+    summ = _strict(buf.getvalue())
+    assert code == (0 if summ["feasible"] else 1)
+    assert summ["rig_file_feasible"] is False and "overshoot" in summ["rig_file_why"]
+    assert summ["rig_file_tip_settle_s"] == pytest.approx(run_batch([Case()], 10.0)[0]["tip_settle_s"])  # measured, though infeasible
+    assert summ["improvement_pct"] is None  # no objective to compare against
 
 
 @pytest.fixture(scope="module")
