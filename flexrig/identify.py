@@ -350,6 +350,31 @@ def _lsim(Ad, Bd, C, d, u):
 _LSIM = numba.njit(cache=True)(_lsim) if numba is not None else None
 
 
+def output_rows(rig, model, channels: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Each channel as the rig's devices read it, y = C x + d tau (x the hub-beam state, tau the
+    net hub torque): strain in microstrain at each gauge's c, acceleration at the tip, hub angle
+    and velocity."""
+    n = model.n_dof
+    rows, ds = [], []
+    for ch in channels:
+        if ch == "theta":
+            r = np.zeros(2 * n)
+            r[0] = 1.0
+            rows.append(r), ds.append(0.0)
+        elif ch == "thetadot":
+            r = np.zeros(2 * n)
+            r[n] = 1.0
+            rows.append(r), ds.append(0.0)
+        elif ch == "accel":
+            m = model.output("acceleration", rig.plant.length_m)
+            rows.append(m.C), ds.append(m.d)
+        else:
+            g = rig.strain_gauges[int(ch[6:])]
+            m = model.output("strain", g.location_m)
+            rows.append(m.C * g.neutral_axis_m * 1e6), ds.append(m.d * g.neutral_axis_m * 1e6)
+    return np.array(rows), np.array(ds)
+
+
 def simulate(rig, u: np.ndarray, channels: list[str]):
     """The plant's forced response to u from rest and its free responses, per channel:
     (Y[k, channel], F[k, channel, state]); sensors as the rig's devices read them (strain in
@@ -374,24 +399,8 @@ def simulate(rig, u: np.ndarray, channels: list[str]):
                 cmd[k] = prev = drive_command(float(tk), prev, hub.torque_quantum_nm, hub.torque_slew_nm_per_s, dt)
             u = cmd
     ns = Ad.shape[0]  # 2n, plus the lagged torque with a current loop
-    rows, ds = [], []
-    for ch in channels:
-        if ch == "theta":
-            r = np.zeros(2 * n)
-            r[0] = 1.0
-            rows.append(r), ds.append(0.0)
-        elif ch == "thetadot":
-            r = np.zeros(2 * n)
-            r[n] = 1.0
-            rows.append(r), ds.append(0.0)
-        elif ch == "accel":
-            m = model.output("acceleration", rig.plant.length_m)
-            rows.append(m.C), ds.append(m.d)
-        else:
-            g = rig.strain_gauges[int(ch[6:])]
-            m = model.output("strain", g.location_m)
-            rows.append(m.C * g.neutral_axis_m * 1e6), ds.append(m.d * g.neutral_axis_m * 1e6)
-    C, d = np.array(rows), np.array(ds)
+    C, d = output_rows(rig, model, channels)
+    rows = C
     if ns > 2 * n:
         C = np.hstack([C, np.zeros((len(rows), ns - 2 * n))])
     if net is not None:  # a feedthrough multiplies the net hub torque (friction and the lag included), not the command
@@ -408,6 +417,60 @@ def simulate(rig, u: np.ndarray, channels: list[str]):
         F[k] = P
         P = P @ Ad
     return Y, F
+
+
+def _hub_run(z, mi, u, dt, XI, C, d, I_U, NETS, F, G, GT, TOL, NG, TC, TF, HROW, HSUB, E, LAD, NL, INTS, REALS, AMPS, HARMS,
+             SEG_MODE, SEG_S, SEG_Z):
+    # HubPlant's step (sim_plant.hub_kernel.step, compiled) tick by tick from z in mode mi under the
+    # recorded commands u, each channel y[k] = C x[k] + d tau[k] read as `simulate` reads the linear
+    # plant: the state at t_k, the net hub torque with the command u[k] applied
+    N = u.shape[0]
+    ny = C.shape[0]
+    n2 = XI.shape[0]
+    Y = np.zeros((N, ny))
+    zc = z.copy()
+    for k in range(N):
+        for i in range(z.shape[0]):
+            zc[i] = z[i]
+        zc[I_U] = _DRIVE_COMMAND(u[k], z[I_U], REALS[4], REALS[5], dt)
+        tau = 0.0
+        for i in range(z.shape[0]):
+            tau += NETS[mi, i] * zc[i]
+        for j in range(ny):
+            acc = d[j] * tau
+            for i in range(n2):
+                acc += C[j, i] * z[XI[i]]
+            Y[k, j] = acc
+        mi, _, _, _ = _HUB_STEP(z, mi, u[k], dt, F, G, GT, TOL, NG, TC, TF, HROW, HSUB, E, LAD, NL, INTS, REALS, AMPS, HARMS,
+                                SEG_MODE, SEG_S, SEG_Z)
+    return Y
+
+
+_HUB_RUN = None
+
+
+def simulate_hub(rig, u: np.ndarray, channels: list[str]) -> np.ndarray:
+    """The forced response to u from rest through HubPlant, the rig's own plant with the hub's
+    every effect (stick and slip located, sim_plant.hub), per channel as `simulate` reads them."""
+    global _HUB_RUN, _HUB_STEP, _DRIVE_COMMAND
+    from sim_plant import hub_kernel
+    from sim_plant.hub import HubPlant
+
+    from .simrun import make_model
+
+    model = make_model(rig)
+    dt = 1.0 / rig.run.rate_hz
+    plant = HubPlant(model, rig.hub)
+    A = plant.arrays(dt)
+    NETS = plant._static_arrays()[8]
+    n, ne = plant.n, plant.ne
+    XI = np.array(list(range(n)) + list(range(ne, ne + n)), dtype=np.int64)
+    C, d = output_rows(rig, model, channels)
+    if _HUB_RUN is None:
+        _HUB_STEP = hub_kernel.compiled()
+        _DRIVE_COMMAND = numba.njit(cache=True)(hub_kernel.drive_command) if numba is not None else hub_kernel.drive_command
+        _HUB_RUN = numba.njit(cache=True)(_hub_run) if numba is not None else _hub_run
+    return _HUB_RUN(plant.z.copy(), plant.mode_index, np.ascontiguousarray(u, dtype=float), dt, XI, C, d, plant.i_u, NETS, *A)
 
 
 OFFSET_CHANNELS = ("accel",)  # besides each strain gauge: a sensor whose zero is its own (bias)
