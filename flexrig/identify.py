@@ -281,7 +281,16 @@ def _hub(name: str, unit: str) -> Fitted:
 
 
 HUB_FITTED = (("viscous_friction_nms_per_rad", "N m s/rad"),)  # fitted when the rig file's start is nonzero
-HUB_UNMODELLED = ("coulomb_friction_nm", "static_friction_nm", "backlash_rad")  # (and cogging): nonlinear, not simulated by the fit
+HUB_UNMODELLED = ("backlash_rad",)  # (and cogging): not fitted (a start with them on is refused)
+
+
+def _coulomb() -> Fitted:
+    def put(rig, v):
+        h = rig.hub  # the static level kept at its ratio to the Coulomb level (0: equal to it)
+        ratio = h.static_friction_nm / h.coulomb_friction_nm if h.static_friction_nm else 0.0
+        return replace(rig, hub=replace(h, coulomb_friction_nm=v, static_friction_nm=ratio * v))
+
+    return Fitted("hub.coulomb_friction_nm", "N m", lambda rig: rig.hub.coulomb_friction_nm, put)
 
 
 def fitted_parameters(rig) -> list[Fitted]:
@@ -290,16 +299,23 @@ def fitted_parameters(rig) -> list[Fitted]:
     out = [_plant("flexural_rigidity_nm2", "N m^2"), _plant("linear_density_kg_per_m", "kg/m"), _plant("tip_mass_kg", "kg"),
            _plant("hub_inertia_kgm2", "kg m^2"), _plant("damping_ratio", "")]
     hub = [_hub(k, u) for k, u in HUB_FITTED if getattr(rig.hub, k) > 0]
-    return out + [_gauge(i) for i in range(len(rig.strain_gauges))] + hub
+    dry = [_coulomb()] if rig.hub.coulomb_friction_nm > 0 else []
+    return out + [_gauge(i) for i in range(len(rig.strain_gauges))] + hub + dry
 
 
 def check_hub(rig) -> None:
-    """The fit simulates the hub's linear effects only: a start with Coulomb friction, cogging or
-    backlash on is refused (one line)."""
-    on = [k for k in HUB_UNMODELLED if getattr(rig.hub, k)] + (["cogging_amplitudes_nm"] if any(rig.hub.cogging_amplitudes_nm) else [])
+    """The fit simulates the hub's friction (viscous, and Coulomb with its static level) and its
+    linear effects; a start with cogging or backlash on, or a static level without a Coulomb one,
+    is refused (one line)."""
+    h = rig.hub
+    on = [k for k in HUB_UNMODELLED if getattr(h, k)] + (["cogging_amplitudes_nm"] if any(h.cogging_amplitudes_nm) else [])
     if on:
-        raise IdentifyError(f"{rig.source} [hub]: identify simulates the hub's linear effects only (viscous friction, motor inertia, "
-                            f"current loop, torque resolution and slew); set {', '.join(on)} to 0 for the fit")
+        raise IdentifyError(f"{rig.source} [hub]: identify fits the hub's friction and linear effects, not {', '.join(on)} (cogging is a "
+                            "torque in the absolute motor angle, which a record's encoder offset leaves unknown; inside the play the "
+                            f"motor moves unobserved); set {', '.join(on)} to 0 for the fit")
+    if h.static_friction_nm and not h.coulomb_friction_nm:
+        raise IdentifyError(f"{rig.source} [hub]: static_friction_nm = {h.static_friction_nm:g} with coulomb_friction_nm = 0: identify fits "
+                            "the Coulomb level and keeps the static one at its ratio to it; give coulomb_friction_nm a start")
 
 
 try:
@@ -449,9 +465,10 @@ def _hub_run(z, mi, u, dt, XI, C, d, I_U, NETS, F, G, GT, TOL, NG, TC, TF, HROW,
 _HUB_RUN = None
 
 
-def simulate_hub(rig, u: np.ndarray, channels: list[str]) -> np.ndarray:
-    """The forced response to u from rest through HubPlant, the rig's own plant with the hub's
-    every effect (stick and slip located, sim_plant.hub), per channel as `simulate` reads them."""
+def simulate_hub(rig, u: np.ndarray, channels: list[str], x0: np.ndarray | None = None) -> np.ndarray:
+    """The forced response to u from x0 (rest by default; its mode decided there, stuck or
+    slipping, as HubPlant decides it) through HubPlant, the rig's own plant with the hub's every
+    effect (stick and slip located, sim_plant.hub), per channel as `simulate` reads them."""
     global _HUB_RUN, _HUB_STEP, _DRIVE_COMMAND
     from sim_plant import hub_kernel
     from sim_plant.hub import HubPlant
@@ -461,6 +478,9 @@ def simulate_hub(rig, u: np.ndarray, channels: list[str]) -> np.ndarray:
     model = make_model(rig)
     dt = 1.0 / rig.run.rate_hz
     plant = HubPlant(model, rig.hub)
+    if x0 is not None:
+        plant.x = x0
+        plant._decide_friction()
     A = plant.arrays(dt)
     NETS = plant._static_arrays()[8]
     n, ne = plant.n, plant.ne
@@ -496,15 +516,19 @@ class Fit:
         return self.chi2 < CHI2_MAX
 
 
-def _residuals(rig, params, logv, recs, channels, weights, keep=None):
+def _residuals(rig, params, logv, recs, channels, weights, keep=None, states=None, run=None):
+    """The weighted residuals of every record at the parameters exp(logv); the linear part (each
+    record's initial state, or what `run` returns as its linear columns, and each biased sensor's
+    offset) solved inside.  run(rig, i, rec) -> (Y, F) is the plant's response and the columns
+    (default: `simulate`, the linear plant's forced and free responses)."""
     r = rig
     for p, v in zip(params, np.exp(logv)):
         r = p.put(r, float(v))
     w = np.array([weights[c] for c in channels])
     biased = np.array([c.startswith("strain") or c in OFFSET_CHANNELS for c in channels])
     out = []
-    for rec in recs:
-        Y, F = simulate(r, rec.u, channels)
+    for i, rec in enumerate(recs):
+        Y, F = simulate(r, rec.u, channels) if run is None else run(r, i, rec)
         N, ny, n2 = F.shape
         meas = rec.meas if rec.meas is not None else np.stack([rec.y[c] for c in channels], axis=1)
         # the linear part: the initial state (every channel) and each biased sensor's offset
@@ -525,6 +549,8 @@ def _residuals(rig, params, logv, recs, channels, weights, keep=None):
         scale = np.sqrt(np.diag(G)).clip(1e-300)
         coef = np.linalg.solve(G / np.outer(scale, scale), (Aw.T @ bw) / scale) / scale
         out.append(bw - Aw @ coef)
+        if states is not None:
+            states.append(coef[:n2])
         if keep is not None:
             lin = np.einsum("kjc,c->kj", A, coef) / w[None, :]
             keep.append({c: Y[:, j] + lin[:, j] for j, c in enumerate(channels)})
@@ -593,6 +619,11 @@ def physical_fit(rig, recs: list[Record], modes: Modes | None, channels: list[st
         rec.meas = np.stack([rec.y[c] for c in channels], axis=1)
     fun = lambda v: _residuals(rig, params, v, recs, channels, weights)  # noqa: E731
     res = least_squares(fun, x0, x_scale=1.0, diff_step=1e-5, method="trf", max_nfev=60)
+    return _fit_result(rig, params, res, recs, channels, weights)
+
+
+def _fit_result(rig, params, res, recs, channels, weights, run=None) -> Fit:
+    """The Fit at least_squares' solution: the covariance s^2 (J^T J)^-1 from its Jacobian."""
     sigma = {}
     J = res.jac
     dof = max(1, len(res.fun) - len(params))
@@ -605,12 +636,71 @@ def physical_fit(rig, recs: list[Record], modes: Modes | None, channels: list[st
     for p, v in zip(params, vals):
         fitted = p.put(fitted, float(v))
     keep = []
-    _residuals(rig, params, res.x, recs, channels, weights, keep)
+    _residuals(rig, params, res.x, recs, channels, weights, keep, run=run)
     for c in channels:
         e = np.concatenate([r.y[c] - s[c] for r, s in zip(recs, keep)])
         sigma[c] = float(np.sqrt(np.nanmean(e**2)))
     # the delta method: d value = value d log(value)
     return Fit(fitted, params, vals, vals * std_log, corr, sigma, keep, res.nfev, float(res.cost), channels, float(s2))
+
+
+DRY_PASSES = 2  # stage 2's fits, each from the beam's initial states the one before found (their columns linearised there)
+
+
+def dry_friction_fit(rig, fit1: Fit, recs: list[Record], channels: list[str], noise: dict[str, float]) -> Fit:
+    """Stage 2, the hub's Coulomb friction (its static level kept at the rig file's ratio to it):
+    every parameter of stage 1 (fit1, the plant with the dry friction off) and the Coulomb level
+    fitted again through HubPlant, stick and slip located, driven by each record's recorded
+    torque.  A stick-slip plant has no free responses to project the initial state on, so each
+    record starts from stage 1's beam state with the hub at rest (the experiments start from a
+    still hub; its angle is the encoder channel's offset), and the beam state's correction enters
+    linearly through HubPlant's own sensitivity to it (finite differences at the pass's start),
+    with the sensors' offsets; DRY_PASSES passes, each linearised where the one before ended."""
+    from scipy.optimize import least_squares
+
+    from .simrun import make_model
+
+    params = fitted_parameters(rig)
+    h = rig.hub
+    start = replace(fit1.rig, hub=replace(fit1.rig.hub, coulomb_friction_nm=h.coulomb_friction_nm, static_friction_nm=h.static_friction_nm))
+    x = np.log([p.get(start) for p in params])
+    weights = {c: 1.0 / noise[c] for c in channels}
+    states = []
+    _residuals(fit1.rig, fit1.params, np.log(fit1.values), recs, channels, weights, states=states)
+    n = make_model(rig).n_dof
+    beam = [i for i in range(2 * n) if i not in (0, n)]  # the beam's coordinates and velocities (the hub's: at rest)
+    starts = []
+    for st in states:
+        x0 = np.zeros(2 * n)
+        x0[beam] = st[beam]
+        starts.append(x0)
+    ith = channels.index("theta")
+    sens: dict[int, np.ndarray] = {}
+
+    def run(r, i, rec):
+        Y = simulate_hub(r, rec.u, channels, starts[i])
+        if i not in sens:  # the pass's linear columns: the beam state's (finite differences), the hub angle's
+            cols = []
+            for c in beam:
+                dx = 1e-3 * abs(starts[i][c]) + 1e-9
+                xp = starts[i].copy()
+                xp[c] += dx
+                cols.append((simulate_hub(r, rec.u, channels, xp) - Y) / dx)
+            one = np.zeros_like(Y)
+            one[:, ith] = 1.0
+            sens[i] = np.stack(cols + [one], axis=2)
+        return Y, sens[i]
+
+    for _ in range(DRY_PASSES):
+        sens.clear()
+        fun = lambda v: _residuals(start, params, v, recs, channels, weights, run=run)  # noqa: E731
+        res = least_squares(fun, x, x_scale=1.0, diff_step=1e-4, method="trf", max_nfev=30)
+        x = res.x
+        moved = []
+        _residuals(start, params, x, recs, channels, weights, states=moved, run=run)
+        for x0, m in zip(starts, moved):
+            x0[beam] += m[: len(beam)]
+    return _fit_result(start, params, res, recs, channels, weights, run=run)
 
 
 def model_modes(rig) -> tuple[np.ndarray, np.ndarray]:
@@ -649,7 +739,13 @@ def identify(log_path: Path, rig) -> Identified:
     t, y = free_decay(rel, rate)
     modes = modal_fit(t, y, rate, rig.model.modes, log_path)
     channels = ["theta", "thetadot", "accel"] + [f"strain{i}" for i in range(len(rig.strain_gauges))]
-    fit = physical_fit(rig, recs, modes, channels, noise_levels(recs, channels, codec))
+    noise = noise_levels(recs, channels, codec)
+    h = rig.hub
+    # stage 1 on the plant without the dry friction (the linear fit, variable projection); with a
+    # Coulomb level in the start, stage 2 fits it with every other value through HubPlant
+    fit = physical_fit(replace(rig, hub=replace(h, coulomb_friction_nm=0.0, static_friction_nm=0.0)), recs, modes, channels, noise)
+    if h.coulomb_friction_nm:
+        fit = dry_friction_fit(rig, fit, recs, channels, noise)
     mf, mz = model_modes(fit.rig)
     return Identified(fit, modes, mf, mz, recs, log)
 
