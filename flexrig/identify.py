@@ -465,24 +465,40 @@ def _hub_run(z, mi, u, dt, XI, C, d, I_U, NETS, F, G, GT, TOL, NG, TC, TF, HROW,
 _HUB_RUN = None
 
 
+def _hub_arrays(rig):
+    """HubPlant's arrays for this rig file's plant and hub (built once per trial rig: every record
+    of one evaluation shares them)."""
+    from sim_plant.hub import HubPlant
+
+    from .simrun import make_model
+
+    key = (rig.plant, rig.model, rig.hub, rig.run.rate_hz)
+    got = _HUB_CACHE.get(key)
+    if got is None:
+        _HUB_CACHE.clear()
+        plant = HubPlant(make_model(rig), rig.hub)
+        got = _HUB_CACHE[key] = (plant, plant.arrays(1.0 / rig.run.rate_hz), plant._static_arrays()[8])
+    return got
+
+
+_HUB_CACHE: dict = {}
+
+
 def simulate_hub(rig, u: np.ndarray, channels: list[str], x0: np.ndarray | None = None) -> np.ndarray:
     """The forced response to u from x0 (rest by default; its mode decided there, stuck or
     slipping, as HubPlant decides it) through HubPlant, the rig's own plant with the hub's every
     effect (stick and slip located, sim_plant.hub), per channel as `simulate` reads them."""
     global _HUB_RUN, _HUB_STEP, _DRIVE_COMMAND
     from sim_plant import hub_kernel
-    from sim_plant.hub import HubPlant
 
-    from .simrun import make_model
-
-    model = make_model(rig)
+    plant, A, NETS = _hub_arrays(rig)
+    model = plant.model
     dt = 1.0 / rig.run.rate_hz
-    plant = HubPlant(model, rig.hub)
+    plant.z[:] = 0.0
+    plant.z[plant.i_one] = 1.0
     if x0 is not None:
         plant.x = x0
-        plant._decide_friction()
-    A = plant.arrays(dt)
-    NETS = plant._static_arrays()[8]
+    plant._decide_friction()
     n, ne = plant.n, plant.ne
     XI = np.array(list(range(n)) + list(range(ne, ne + n)), dtype=np.int64)
     C, d = output_rows(rig, model, channels)
