@@ -619,7 +619,7 @@ def frequency_start(rig, params: list[Fitted], x0: np.ndarray, modes: Modes) -> 
     return x
 
 
-def physical_fit(rig, recs: list[Record], modes: Modes | None, channels: list[str], noise: dict[str, float]) -> Fit:
+def physical_fit(rig, recs: list[Record], modes: Modes | None, channels: list[str], noise: dict[str, float], max_nfev: int = 60) -> Fit:
     from scipy.optimize import least_squares
 
     params = fitted_parameters(rig)
@@ -634,7 +634,7 @@ def physical_fit(rig, recs: list[Record], modes: Modes | None, channels: list[st
     for rec in recs:
         rec.meas = np.stack([rec.y[c] for c in channels], axis=1)
     fun = lambda v: _residuals(rig, params, v, recs, channels, weights)  # noqa: E731
-    res = least_squares(fun, x0, x_scale=1.0, diff_step=1e-5, method="trf", max_nfev=60)
+    res = least_squares(fun, x0, x_scale=1.0, diff_step=1e-5, method="trf", max_nfev=max_nfev)
     return _fit_result(rig, params, res, recs, channels, weights)
 
 
@@ -660,6 +660,37 @@ def _fit_result(rig, params, res, recs, channels, weights, run=None) -> Fit:
     return Fit(fitted, params, vals, vals * std_log, corr, sigma, keep, res.nfev, float(res.cost), channels, float(s2))
 
 
+def correlation_time(e: np.ndarray, max_lag: int = 1000) -> float:
+    """The integrated autocorrelation time 1 + 2 sum rho_k of a residual series (summed while
+    rho_k >= 0.05): how many samples count as one independent one."""
+    e = e[~np.isnan(e)]
+    e = e - e.mean()
+    v = float(e @ e)
+    tau = 1.0
+    for k in range(1, min(max_lag, len(e) // 4)):
+        r = float(e[:-k] @ e[k:]) / v if v > 0 else 0.0
+        if r < 0.05:
+            break
+        tau += 2.0 * r
+    return tau
+
+
+def residual_noise(recs: list[Record], sims: list[dict], channels: list[str], floor: dict[str, float]) -> dict[str, float]:
+    """Each channel's noise as a fit's residuals show it: their RMS (at least the quantisation
+    floor's share of `floor`) times the square root of their correlation time.  A stuck hub holds
+    the encoder's quantisation error for the whole stick phase (correlation times of 10-30
+    samples): weighted as white noise, the angle would count ten times as many independent
+    samples as it has."""
+    out = {}
+    for c in channels:
+        es = [r.y[c] - s[c] for r, s in zip(recs, sims)]
+        rms = float(np.sqrt(np.nanmean(np.concatenate(es) ** 2)))
+        tau = float(np.median([correlation_time(e) for e in es]))
+        out[c] = max(rms, 1e-3 * floor[c]) * math.sqrt(tau)
+    return out
+
+
+DRY_START_NFEV = 10  # stage 1's evaluations when stage 2 follows (its values are stage 2's start)
 DRY_PASSES = 2  # stage 2's fits, each from the beam's initial states the one before found (their columns linearised there)
 
 
@@ -707,15 +738,22 @@ def dry_friction_fit(rig, fit1: Fit, recs: list[Record], channels: list[str], no
             sens[i] = np.stack(cols + [one], axis=2)
         return Y, sens[i]
 
-    for _ in range(DRY_PASSES):
+    for k in range(DRY_PASSES):
         sens.clear()
         fun = lambda v: _residuals(start, params, v, recs, channels, weights, run=run)  # noqa: E731
         res = least_squares(fun, x, x_scale=1.0, diff_step=1e-4, method="trf", max_nfev=30)
         x = res.x
-        moved = []
+        moved = []  # each record's beam state moved by this pass's linear correction, linearised there anew
         _residuals(start, params, x, recs, channels, weights, states=moved, run=run)
         for x0, m in zip(starts, moved):
             x0[beam] += m[: len(beam)]
+    # the last fit on the last pass's linearisation, each channel weighted by what that pass left in
+    # it, its correlation in time counted (residual_noise): the covariance comes from this one
+    keep = []
+    _residuals(start, params, x, recs, channels, weights, keep, run=run)
+    weights = {c: 1.0 / v for c, v in residual_noise(recs, keep, channels, noise).items()}
+    fun = lambda v: _residuals(start, params, v, recs, channels, weights, run=run)  # noqa: E731
+    res = least_squares(fun, x, x_scale=1.0, diff_step=1e-4, method="trf", max_nfev=30)
     return _fit_result(start, params, res, recs, channels, weights, run=run)
 
 
@@ -759,7 +797,8 @@ def identify(log_path: Path, rig) -> Identified:
     h = rig.hub
     # stage 1 on the plant without the dry friction (the linear fit, variable projection); with a
     # Coulomb level in the start, stage 2 fits it with every other value through HubPlant
-    fit = physical_fit(replace(rig, hub=replace(h, coulomb_friction_nm=0.0, static_friction_nm=0.0)), recs, modes, channels, noise)
+    lin = replace(rig, hub=replace(h, coulomb_friction_nm=0.0, static_friction_nm=0.0))
+    fit = physical_fit(lin, recs, modes, channels, noise, max_nfev=DRY_START_NFEV if h.coulomb_friction_nm else 60)
     if h.coulomb_friction_nm:
         fit = dry_friction_fit(rig, fit, recs, channels, noise)
     mf, mz = model_modes(fit.rig)
@@ -839,6 +878,9 @@ def identified_toml(idf: Identified, rig, log_path: Path) -> str:
             hub[name] = float(f"{v:.6g}")
             comments[f"hub.{name}"] = f"+- {K_SIGMA * s:.3g} {p.unit}"
             unc[f"{name}_uncertainty"] = float(f"{K_SIGMA * s:.4g}")
+            if name == "coulomb_friction_nm" and fit.rig.hub.static_friction_nm:
+                hub["static_friction_nm"] = float(f"{fit.rig.hub.static_friction_nm:.6g}")
+                comments["hub.static_friction_nm"] = "not fitted: kept at the rig file's ratio to coulomb_friction_nm"
         else:
             i = int(p.key.split("[")[1].split("]")[0])
             gauges[i]["neutral_axis_m"] = float(f"{v:.6g}")
@@ -937,6 +979,9 @@ def write_report(out: Path, idf: Identified, rig, log_path: Path, wall_s: float)
                  "are not to be trusted** (a start far from the plant, or an effect the model lacks: start from better values).") ,
               "", "| channel | RMS residual |", "|---|---|"]
     lines += [f"| {c} | {s:.4g} {units.get(c, 'ustrain')} |" for c, s in fit.sigma.items()]
+    if rig.hub.coulomb_friction_nm and rig.hub.static_friction_nm:
+        lines += ["", f"`hub.static_friction_nm` is not fitted: it is kept at the rig file's ratio to the Coulomb level "
+                  f"({rig.hub.static_friction_nm / rig.hub.coulomb_friction_nm:.4g}), {fit.rig.hub.static_friction_nm:.6g} N m."]
     big = [(fit.params[i].key, fit.params[j].key, fit.corr[i, j]) for i in range(len(fit.params)) for j in range(i) if abs(fit.corr[i, j]) > 0.9]
     if big:
         lines += ["", "Strongly correlated estimates (|r| > 0.9): " + "; ".join(f"{a} / {b}: {r:+.3f}" for a, b, r in big) + "."]

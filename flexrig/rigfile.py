@@ -86,6 +86,7 @@ class IdentificationInfo:
     hub_inertia_kgm2_uncertainty: float = 0.0
     damping_ratio_uncertainty: float = 0.0
     viscous_friction_nms_per_rad_uncertainty: float = 0.0  # the hub's ([hub]), when fitted
+    coulomb_friction_nm_uncertainty: float = 0.0  # the hub's ([hub]), when fitted
     neutral_axis_m_uncertainty: tuple[float, ...] = ()  # per strain gauge
     mode_frequencies_hz: tuple[float, ...] = ()
     mode_frequency_uncertainties_hz: tuple[float, ...] = ()
@@ -408,6 +409,7 @@ def check_uncertainties(rig: Rig) -> None:
     pairs = [(f"[plant] {k}", getattr(rig.plant, k), idf.plant_uncertainty(k), k == "damping_ratio")
              for k in ("flexural_rigidity_nm2", "linear_density_kg_per_m", "tip_mass_kg", "hub_inertia_kgm2", "damping_ratio")]
     pairs.append(("[hub] viscous_friction_nms_per_rad", rig.hub.viscous_friction_nms_per_rad, idf.viscous_friction_nms_per_rad_uncertainty, True))
+    pairs.append(("[hub] coulomb_friction_nm", rig.hub.coulomb_friction_nm, idf.coulomb_friction_nm_uncertainty, True))
     pairs += [(f"[[strain_gauges]][{i}] neutral_axis_m", g.neutral_axis_m, u, False)
               for i, (g, u) in enumerate(zip(rig.strain_gauges, idf.neutral_axis_m_uncertainty))]
     for what, v, u, zero_ok in pairs:
