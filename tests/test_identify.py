@@ -187,12 +187,43 @@ def test_the_hubs_viscous_friction_is_fitted_within_its_stated_uncertainty(tmp_p
     assert rig.identification.viscous_friction_nms_per_rad_uncertainty == pytest.approx(got["uncertainty"], rel=1e-2)
 
 
-def test_a_start_with_coulomb_friction_is_refused_in_one_line(lab, tmp_path, capsys):
+# issue 21: the hub's Coulomb friction (with a breakaway level a quarter above it, and viscous
+# friction) is fitted in a second stage through HubPlant, stick and slip located; the start a third
+# low, its static level at the same ratio
+def test_the_hubs_coulomb_friction_is_fitted_within_its_stated_uncertainty(tmp_path, capsys):
+    (tmp_path / "truth.toml").write_text(TRUTH + "\n[hub]\ncoulomb_friction_nm = 0.06\nstatic_friction_nm = 0.075\n"
+                                         "viscous_friction_nms_per_rad = 0.03\n")
+    (tmp_path / "start.toml").write_text(START + "\n[hub]\ncoulomb_friction_nm = 0.04\nstatic_friction_nm = 0.05\n"
+                                         "viscous_friction_nms_per_rad = 0.045\n")
+    truth, start = load_rig(tmp_path / "truth.toml"), load_rig(tmp_path / "start.toml")
+    assert [p.key for p in fitted_parameters(start)][-2:] == ["hub.viscous_friction_nms_per_rad", "hub.coulomb_friction_nm"]
+    specs = parse_experiment("step:duration=1.5") + parse_experiment("chirp:duration=3") + parse_experiment("release:duration=3")
+    run_experiments(truth, specs, tmp_path / "can.log")
+    assert main(["identify", str(tmp_path / "can.log"), "--rig", str(tmp_path / "start.toml"), "--out", str(tmp_path / "o"), "--json"]) == 0
+    summ = json.loads(capsys.readouterr().out)
+    assert summ["chi2"] < 4
+    got = summ["hub.coulomb_friction_nm"]
+    assert abs(got["value"] - 0.06) <= got["uncertainty"] < 0.05 * 0.06, got
+    for p in fitted_parameters(truth):
+        assert abs(summ[p.key]["value"] - p.get(truth)) <= summ[p.key]["uncertainty"], (p.key, summ[p.key], p.get(truth))
+    rig = load_rig(tmp_path / "o" / "identified.toml")
+    assert rig.hub.coulomb_friction_nm == pytest.approx(got["value"], rel=1e-5)
+    assert rig.hub.static_friction_nm == pytest.approx(1.25 * got["value"], rel=1e-5)  # (not fitted: the start's ratio)
+    assert rig.identification.coulomb_friction_nm_uncertainty == pytest.approx(got["uncertainty"], rel=1e-2)
+    assert "static_friction_nm` is not fitted" in (tmp_path / "o" / "report.md").read_text()
+
+
+@pytest.mark.parametrize("hub, needle", [
+    ("cogging_amplitudes_nm = [0.01]\ncogging_harmonics = [84]", "not cogging_amplitudes_nm"),
+    ("backlash_rad = 0.004\ncontact_stiffness_nm_per_rad = 1e4\nmotor_inertia_kgm2 = 1e-4", "not backlash_rad"),
+    ("static_friction_nm = 0.05", "give coulomb_friction_nm a start"),
+])
+def test_a_start_with_cogging_or_backlash_is_refused_in_one_line(lab, tmp_path, capsys, hub, needle):
     d, _ = lab
-    (tmp_path / "start.toml").write_text(START + "\n[hub]\ncoulomb_friction_nm = 0.05\nviscous_friction_nms_per_rad = 0.02\n")
+    (tmp_path / "start.toml").write_text(START + "\n[hub]\n" + hub + "\n")
     assert main(["identify", str(d / "can.log"), "--rig", str(tmp_path / "start.toml"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "coulomb_friction_nm" in err and "linear effects only" in err, err
+    assert len(err.splitlines()) == 1 and needle in err, err
 
 
 def test_a_record_with_frames_lost_to_corruption_is_refused_not_fitted(lab, tmp_path, capsys):
