@@ -19,11 +19,11 @@ experiments (firmware_model/experiment.py), fitted through the project's plant m
 The hub (issue 21): with the rig file's [hub] viscous friction set (a nonzero start), it is fitted
 too ([hub].viscous_friction_nms_per_rad); a hub with linear effects only (viscous friction, the
 motor's inertia, the current loop, the torque's resolution and slew) is simulated exactly by its
-own matrices (sim_plant.hub.linear_arrays, the drive's command by drive_command).  Coulomb friction,
-cogging and backlash are not fitted: the fit solves each record's initial state and offsets
-linearly from the plant's free responses (variable projection), which a plant with stick and slip
-does not have (HubPlant's step itself is compiled now, sim_plant.hub_kernel); a start with any of
-them on is refused in one line (set them to 0 for the fit)."""
+own matrices (sim_plant.hub.linear_arrays, the drive's command by drive_command).  With a nonzero
+Coulomb level in the start, a second stage (dry_friction_fit) fits it with every other value
+through HubPlant itself (its compiled step: stick and slip located), starting from stage 1's fit of
+the plant without it; the static level keeps the rig file's ratio to it.  Cogging and backlash are
+not fitted; a start with them on is refused in one line (set them to 0 for the fit)."""
 from __future__ import annotations
 
 import math
@@ -295,7 +295,7 @@ def _coulomb() -> Fitted:
 
 def fitted_parameters(rig) -> list[Fitted]:
     """The parameter vector: the plant's, then each gauge's gain (c: strain = c y''), then the
-    hub's viscous friction when the rig file starts it nonzero."""
+    hub's viscous friction and its Coulomb friction, each when the rig file starts it nonzero."""
     out = [_plant("flexural_rigidity_nm2", "N m^2"), _plant("linear_density_kg_per_m", "kg/m"), _plant("tip_mass_kg", "kg"),
            _plant("hub_inertia_kgm2", "kg m^2"), _plant("damping_ratio", "")]
     hub = [_hub(k, u) for k, u in HUB_FITTED if getattr(rig.hub, k) > 0]
