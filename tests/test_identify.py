@@ -166,22 +166,29 @@ def test_a_start_far_off_still_finds_the_plant(lab, tmp_path, capsys):
         assert abs(summ[p.key]["value"] - p.get(truth)) <= summ[p.key]["uncertainty"], p.key
 
 
-# issue 21: the hub's viscous friction (a bearing and gear's, not the paper's ideal hub) is fitted
-# when the rig file starts it nonzero; the start here is 50 % high
-def test_the_hubs_viscous_friction_is_fitted_within_its_stated_uncertainty(tmp_path, capsys):
-    (tmp_path / "truth.toml").write_text(TRUTH + "\n[hub]\nviscous_friction_nms_per_rad = 0.03\n")
-    (tmp_path / "start.toml").write_text(START + "\n[hub]\nviscous_friction_nms_per_rad = 0.045\n")
+def identify_hub_lab(tmp_path, capsys, truth_hub: str, start_hub: str):
+    """The lab's TRUTH and START with these [hub] lines; the truth's step, chirp and release logged
+    and identified from the start.  (truth, start, the summary)."""
+    (tmp_path / "truth.toml").write_text(TRUTH + "\n[hub]\n" + truth_hub)
+    (tmp_path / "start.toml").write_text(START + "\n[hub]\n" + start_hub)
     truth, start = load_rig(tmp_path / "truth.toml"), load_rig(tmp_path / "start.toml")
-    assert [p.key for p in fitted_parameters(start)][-1] == "hub.viscous_friction_nms_per_rad"
-    assert "hub.viscous_friction_nms_per_rad" not in [p.key for p in fitted_parameters(load_rig(None))]  # (the ideal hub: not fitted)
     specs = parse_experiment("step:duration=1.5") + parse_experiment("chirp:duration=3") + parse_experiment("release:duration=3")
     run_experiments(truth, specs, tmp_path / "can.log")
     assert main(["identify", str(tmp_path / "can.log"), "--rig", str(tmp_path / "start.toml"), "--out", str(tmp_path / "o"), "--json"]) == 0
     summ = json.loads(capsys.readouterr().out)
-    got = summ["hub.viscous_friction_nms_per_rad"]
-    assert abs(got["value"] - 0.03) <= got["uncertainty"] < 0.3 * 0.03, got
     for p in fitted_parameters(truth):
         assert abs(summ[p.key]["value"] - p.get(truth)) <= summ[p.key]["uncertainty"], (p.key, summ[p.key], p.get(truth))
+    return truth, start, summ
+
+
+# issue 21: the hub's viscous friction (a bearing and gear's, not the paper's ideal hub) is fitted
+# when the rig file starts it nonzero; the start here is 50 % high
+def test_the_hubs_viscous_friction_is_fitted_within_its_stated_uncertainty(tmp_path, capsys):
+    truth, start, summ = identify_hub_lab(tmp_path, capsys, "viscous_friction_nms_per_rad = 0.03\n", "viscous_friction_nms_per_rad = 0.045\n")
+    assert [p.key for p in fitted_parameters(start)][-1] == "hub.viscous_friction_nms_per_rad"
+    assert "hub.viscous_friction_nms_per_rad" not in [p.key for p in fitted_parameters(load_rig(None))]  # (the ideal hub: not fitted)
+    got = summ["hub.viscous_friction_nms_per_rad"]
+    assert abs(got["value"] - 0.03) <= got["uncertainty"] < 0.3 * 0.03, got
     rig = load_rig(tmp_path / "o" / "identified.toml")
     assert rig.hub.viscous_friction_nms_per_rad == pytest.approx(got["value"], rel=1e-5)
     assert rig.identification.viscous_friction_nms_per_rad_uncertainty == pytest.approx(got["uncertainty"], rel=1e-2)
@@ -191,21 +198,12 @@ def test_the_hubs_viscous_friction_is_fitted_within_its_stated_uncertainty(tmp_p
 # friction) is fitted in a second stage through HubPlant, stick and slip located; the start a third
 # low, its static level at the same ratio
 def test_the_hubs_coulomb_friction_is_fitted_within_its_stated_uncertainty(tmp_path, capsys):
-    (tmp_path / "truth.toml").write_text(TRUTH + "\n[hub]\ncoulomb_friction_nm = 0.06\nstatic_friction_nm = 0.075\n"
-                                         "viscous_friction_nms_per_rad = 0.03\n")
-    (tmp_path / "start.toml").write_text(START + "\n[hub]\ncoulomb_friction_nm = 0.04\nstatic_friction_nm = 0.05\n"
-                                         "viscous_friction_nms_per_rad = 0.045\n")
-    truth, start = load_rig(tmp_path / "truth.toml"), load_rig(tmp_path / "start.toml")
+    truth, start, summ = identify_hub_lab(tmp_path, capsys, "coulomb_friction_nm = 0.06\nstatic_friction_nm = 0.075\nviscous_friction_nms_per_rad = 0.03\n",
+                                          "coulomb_friction_nm = 0.04\nstatic_friction_nm = 0.05\nviscous_friction_nms_per_rad = 0.045\n")
     assert [p.key for p in fitted_parameters(start)][-2:] == ["hub.viscous_friction_nms_per_rad", "hub.coulomb_friction_nm"]
-    specs = parse_experiment("step:duration=1.5") + parse_experiment("chirp:duration=3") + parse_experiment("release:duration=3")
-    run_experiments(truth, specs, tmp_path / "can.log")
-    assert main(["identify", str(tmp_path / "can.log"), "--rig", str(tmp_path / "start.toml"), "--out", str(tmp_path / "o"), "--json"]) == 0
-    summ = json.loads(capsys.readouterr().out)
     assert summ["chi2"] < 4
     got = summ["hub.coulomb_friction_nm"]
     assert abs(got["value"] - 0.06) <= got["uncertainty"] < 0.05 * 0.06, got
-    for p in fitted_parameters(truth):
-        assert abs(summ[p.key]["value"] - p.get(truth)) <= summ[p.key]["uncertainty"], (p.key, summ[p.key], p.get(truth))
     rig = load_rig(tmp_path / "o" / "identified.toml")
     assert rig.hub.coulomb_friction_nm == pytest.approx(got["value"], rel=1e-5)
     assert rig.hub.static_friction_nm == pytest.approx(1.25 * got["value"], rel=1e-5)  # (not fitted: the start's ratio)
